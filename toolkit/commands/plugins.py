@@ -1,0 +1,31 @@
+"""`toolkit plugins`: list the discovered feature-space and selector plugins."""
+
+ORDER = 10
+
+
+def register(sub):
+    p = sub.add_parser("plugins", help="list installed feature-space and selector plugins",
+                       description="List the plugins found through the entry points "
+                       "'toolkit.features' and 'toolkit.selectors', with their package "
+                       "versions; a plugin that fails to load is listed with its error.")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    import warnings
+
+    from toolkit import registry
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # failures are listed below instead
+        for kind, group in registry.GROUPS.items():
+            print(f"{kind} ({group}):")
+            plugins = registry.discover(group)
+            if not plugins:
+                print("  (none)")
+            for name in sorted(plugins):
+                info = plugins[name]
+                pkg = f"{info.package or '-'} {info.version or ''}".strip()
+                status = "ok" if info.ok else f"FAILED: {info.error}"
+                print(f"  {name:<14} {pkg:<22} {info.value:<40} {status}")
+    return 0

@@ -1,0 +1,378 @@
+"""The mouth database: one HDF5 file per speaker, read and written with h5py.
+
+File layout (schema ``toolkit.mouthdb``, version 1). ``n`` samples, ``m`` background
+frames, ``s`` sequences, ``k`` segments of the phone alignments:
+
+==============================  =====================  ========================================
+path                            dtype, shape           meaning
+==============================  =====================  ========================================
+``/images``                     uint8 (n, h, w, 3)     normalised mouth images, RGB
+``/os``                         int32 (n,)             original sequence number (index into
+                                                       ``/sequences``)
+``/fn``                         int32 (n,)             frame number inside that sequence,
+                                                       strictly increasing per sequence
+``/phone``                      int16 (n,)             phone label, index into the
+                                                       ``phone_inventory`` attribute
+``/geometry``                   float32 (n, 2)         mouth height, mouth width in pixels of
+                                                       the normalised image (outer lip contour)
+``/articulation``  (optional)   float32 (n, a)         ground-truth articulation; attribute
+                                                       ``names`` lists the a parameters
+``/sequences/name``             str (s,)               sequence names
+``/sequences/text``             str (s,)               what was said
+``/alignment/os|start|end``     int32/float64 (k,)     phone intervals of every sequence,
+``/alignment/phone``            int16 (k,)             seconds from the sequence start
+``/background/frames`` (opt.)   uint8 (m, H, W, 3)     full-face background sequence
+``/background/mouth``  (opt.)   float32 (m, 4)         mouth pose in each background frame:
+                                                       centre x, centre y (pixels), scale
+                                                       (background pixels per normalised
+                                                       pixel), rotation (radians, counter-
+                                                       clockwise)
+==============================  =====================  ========================================
+
+Root attributes: ``schema`` (``"toolkit.mouthdb"``), ``schema_version`` (1), ``fps``,
+``phone_inventory`` (JSON list), ``provenance`` (JSON object: how, when, which seed and
+version made the file; ``synthetic`` is true for the built-in speaker) and ``content_hash``
+(SHA-256 of the sample arrays, informative: the loader recomputes it).
+
+Writes go to a temporary file beside the target and are renamed into place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from toolkit._io import atomic_path
+from toolkit.alignment import Alignment
+from toolkit.errors import DatabaseError
+from toolkit.phones import DEFAULT_INVENTORY
+
+SCHEMA = "toolkit.mouthdb"
+SCHEMA_VERSION = 1
+REQUIRED = ("images", "os", "fn", "phone", "geometry", "sequences/name", "sequences/text")
+GEOMETRY_NAMES = ("mouth_height", "mouth_width")
+
+
+@dataclass(eq=False)
+class Database:
+    """All samples of one speaker, in memory.
+
+    Attributes
+    ----------
+    images : ndarray of shape (n_samples, h, w, 3), uint8
+    os, fn : ndarray of shape (n_samples,), int
+        Sequence number and frame number of every sample.
+    phone : ndarray of shape (n_samples,), int
+        Phone label as an index into ``inventory``.
+    geometry : ndarray of shape (n_samples, 2), float
+        Mouth height and width in pixels of the normalised image.
+    fps : float
+    inventory : tuple of str
+    sequence_names, sequence_texts : list of str
+    provenance : dict
+    articulation : ndarray of shape (n_samples, a) or None
+    articulation_names : tuple of str
+    background : ndarray of shape (m, H, W, 3) or None
+    background_mouth : ndarray of shape (m, 4) or None
+    segments : dict with arrays ``os, start, end, phone`` or None
+    """
+
+    images: np.ndarray
+    os: np.ndarray
+    fn: np.ndarray
+    phone: np.ndarray
+    geometry: np.ndarray
+    fps: float
+    inventory: tuple = DEFAULT_INVENTORY
+    sequence_names: list = field(default_factory=list)
+    sequence_texts: list = field(default_factory=list)
+    provenance: dict = field(default_factory=dict)
+    articulation: np.ndarray | None = None
+    articulation_names: tuple = ()
+    background: np.ndarray | None = None
+    background_mouth: np.ndarray | None = None
+    segments: dict | None = None
+    path: str | None = None
+
+    def __post_init__(self):
+        self.os = np.asarray(self.os, dtype=np.int32)
+        self.fn = np.asarray(self.fn, dtype=np.int32)
+        self.phone = np.asarray(self.phone, dtype=np.int16)
+        self.geometry = np.asarray(self.geometry, dtype=np.float32)
+        self.inventory = tuple(self.inventory)
+        self.fps = float(self.fps)
+        self.validate()
+
+    # --- basic facts ----------------------------------------------------------------
+    def __len__(self):
+        return len(self.os)
+
+    @property
+    def n_sequences(self) -> int:
+        return len(self.sequence_names)
+
+    @property
+    def image_shape(self) -> tuple:
+        return tuple(self.images.shape[1:])
+
+    @property
+    def phones(self) -> np.ndarray:
+        """Phone label (str) of every sample."""
+        return np.asarray(self.inventory, dtype=object)[self.phone]
+
+    @property
+    def synthetic(self) -> bool:
+        return bool(self.provenance.get("synthetic", False))
+
+    def phone_index(self, label: str) -> int:
+        try:
+            return self.inventory.index(label)
+        except ValueError:
+            raise DatabaseError(
+                f"phone {label!r} is not in this database's inventory {list(self.inventory)}"
+            ) from None
+
+    def sequence_indices(self, os: int) -> np.ndarray:
+        """Sample indices of sequence ``os``, in frame order."""
+        idx = np.flatnonzero(self.os == os)
+        return idx[np.argsort(self.fn[idx], kind="stable")]
+
+    def sequence_id(self, name_or_index) -> int:
+        """The ``os`` number of a sequence given by name or number."""
+        if isinstance(name_or_index, (int, np.integer)):
+            if 0 <= name_or_index < self.n_sequences:
+                return int(name_or_index)
+        else:
+            if name_or_index in self.sequence_names:
+                return self.sequence_names.index(name_or_index)
+            if str(name_or_index).isdigit() and int(name_or_index) < self.n_sequences:
+                return int(name_or_index)
+        few = ", ".join(self.sequence_names[:5])
+        raise DatabaseError(
+            f"no sequence {name_or_index!r} in {self.path or 'the database'}; it has "
+            f"{self.n_sequences} sequences ({few}, ...); `toolkit corpus info` lists them"
+        )
+
+    def alignment(self, os: int) -> Alignment:
+        """The phone alignment of sequence ``os`` (from the stored segments, else the frames)."""
+        name = self.sequence_names[os] if os < self.n_sequences else str(os)
+        if self.segments is not None:
+            sel = self.segments["os"] == os
+            if sel.any():
+                ph = [self.inventory[i] for i in self.segments["phone"][sel]]
+                return Alignment(self.segments["start"][sel], self.segments["end"][sel], ph,
+                                 source=f"{name} (database)")
+        idx = self.sequence_indices(os)
+        labels = [self.inventory[i] for i in self.phone[idx]]
+        return Alignment.from_frames(labels, self.fps, source=f"{name} (frames)")
+
+    @cached_property
+    def content_hash(self) -> str:
+        """SHA-256 over everything that changes what a feature space or selection sees."""
+        h = hashlib.sha256()
+        h.update(json.dumps([SCHEMA_VERSION, self.fps, list(self.inventory)]).encode())
+        for a in (self.os, self.fn, self.phone, self.geometry):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(str(self.images.shape).encode())
+        h.update(np.ascontiguousarray(self.images).data)
+        return h.hexdigest()
+
+    # --- checks ---------------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise :class:`DatabaseError` naming the first inconsistency found."""
+        where = self.path or "database"
+        n = len(self.os)
+        if self.images.ndim != 4 or self.images.shape[-1] != 3 or self.images.dtype != np.uint8:
+            raise DatabaseError(
+                f"{where}: images must be uint8 of shape (n, height, width, 3), got "
+                f"{self.images.dtype} {self.images.shape}"
+            )
+        lengths = {"images": len(self.images), "os": n, "fn": len(self.fn),
+                   "phone": len(self.phone), "geometry": len(self.geometry)}
+        if self.articulation is not None:
+            lengths["articulation"] = len(self.articulation)
+        if len(set(lengths.values())) != 1:
+            raise DatabaseError(
+                f"{where}: per-sample arrays have different lengths: "
+                + ", ".join(f"{k}={v}" for k, v in lengths.items())
+            )
+        if self.geometry.shape != (n, 2):
+            raise DatabaseError(f"{where}: geometry must have shape (n, 2), got {self.geometry.shape}")
+        if not (self.fps > 0 and np.isfinite(self.fps)):
+            raise DatabaseError(f"{where}: fps must be a positive number, got {self.fps}")
+        if n and (self.phone.min() < 0 or self.phone.max() >= len(self.inventory)):
+            bad = int(self.phone[(self.phone < 0) | (self.phone >= len(self.inventory))][0])
+            raise DatabaseError(
+                f"{where}: phone label index {bad} is outside the phone inventory "
+                f"({len(self.inventory)} labels)"
+            )
+        if len(self.sequence_texts) != len(self.sequence_names):
+            raise DatabaseError(
+                f"{where}: {len(self.sequence_names)} sequence names but "
+                f"{len(self.sequence_texts)} sequence texts"
+            )
+        if n and (self.os.min() < 0 or self.os.max() >= max(self.n_sequences, 1)):
+            raise DatabaseError(
+                f"{where}: os values range {self.os.min()}..{self.os.max()} but the file "
+                f"names {self.n_sequences} sequences"
+            )
+        if n:
+            order = np.lexsort((np.arange(n), self.os))
+            same = self.os[order][1:] == self.os[order][:-1]
+            step = np.diff(self.fn[order])
+            bad = np.flatnonzero(same & (step <= 0))
+            if bad.size:
+                i = order[bad[0] + 1]
+                raise DatabaseError(
+                    f"{where}: fn is not increasing inside sequence {int(self.os[i])} "
+                    f"({self.sequence_names[self.os[i]]}): sample {int(i)} has fn "
+                    f"{int(self.fn[i])} after fn {int(self.fn[order[bad[0]]])}"
+                )
+        if (self.background is None) != (self.background_mouth is None):
+            raise DatabaseError(f"{where}: background frames and background mouth poses "
+                                "must be stored together")
+        if self.background is not None and len(self.background) != len(self.background_mouth):
+            raise DatabaseError(
+                f"{where}: {len(self.background)} background frames but "
+                f"{len(self.background_mouth)} background mouth poses"
+            )
+
+    # --- summary --------------------------------------------------------------------
+    def summary(self, few: int = 50) -> dict:
+        """Facts `toolkit corpus info` prints: sizes, duration, phone counts, rare phones."""
+        counts = Counter(self.inventory[i] for i in self.phone)
+        return {
+            "path": self.path,
+            "samples": len(self),
+            "sequences": self.n_sequences,
+            "minutes": len(self) / self.fps / 60.0,
+            "fps": self.fps,
+            "image_size": list(self.image_shape),
+            "phones": {p: counts.get(p, 0) for p in self.inventory},
+            "few_samples": sorted(p for p in self.inventory if counts.get(p, 0) < few),
+            "few_threshold": few,
+            "background_frames": 0 if self.background is None else len(self.background),
+            "articulation": list(self.articulation_names) if self.articulation is not None else [],
+            "synthetic": self.synthetic,
+            "provenance": self.provenance,
+        }
+
+    # --- I/O ------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write the database to ``path`` atomically (temporary file, then rename)."""
+        import h5py
+
+        self.validate()
+        path = Path(path)
+        str_dt = h5py.string_dtype("utf-8")
+        with atomic_path(path, suffix=".h5.tmp") as tmp:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["schema"] = SCHEMA
+                f.attrs["schema_version"] = SCHEMA_VERSION
+                f.attrs["fps"] = self.fps
+                f.attrs["phone_inventory"] = json.dumps(list(self.inventory))
+                f.attrs["provenance"] = json.dumps(self.provenance, sort_keys=True)
+                f.attrs["content_hash"] = self.content_hash
+                chunk = (max(1, min(256, len(self))),) + self.image_shape
+                f.create_dataset("images", data=self.images, chunks=chunk,
+                                 compression="gzip", compression_opts=1)
+                f.create_dataset("os", data=self.os)
+                f.create_dataset("fn", data=self.fn)
+                f.create_dataset("phone", data=self.phone)
+                g = f.create_dataset("geometry", data=self.geometry)
+                g.attrs["names"] = json.dumps(list(GEOMETRY_NAMES))
+                if self.articulation is not None:
+                    a = f.create_dataset("articulation",
+                                         data=np.asarray(self.articulation, np.float32))
+                    a.attrs["names"] = json.dumps(list(self.articulation_names))
+                s = f.create_group("sequences")
+                s.create_dataset("name", data=np.array(self.sequence_names, dtype=object),
+                                 dtype=str_dt)
+                s.create_dataset("text", data=np.array(self.sequence_texts, dtype=object),
+                                 dtype=str_dt)
+                if self.segments is not None:
+                    al = f.create_group("alignment")
+                    al.create_dataset("os", data=np.asarray(self.segments["os"], np.int32))
+                    al.create_dataset("start", data=np.asarray(self.segments["start"], float))
+                    al.create_dataset("end", data=np.asarray(self.segments["end"], float))
+                    al.create_dataset("phone", data=np.asarray(self.segments["phone"], np.int16))
+                if self.background is not None:
+                    b = f.create_group("background")
+                    b.create_dataset("frames", data=self.background,
+                                     chunks=(1,) + self.background.shape[1:],
+                                     compression="gzip", compression_opts=1)
+                    m = b.create_dataset("mouth",
+                                         data=np.asarray(self.background_mouth, np.float32))
+                    m.attrs["names"] = json.dumps(["cx", "cy", "scale", "angle"])
+        self.path = str(path)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Database":
+        """Read and check a database file; errors name the file and what is wrong."""
+        import h5py
+
+        path = Path(path)
+        if not path.exists():
+            raise DatabaseError(f"{path}: no such database file; make one with "
+                                "`toolkit corpus make --out PATH` or `toolkit ingest`")
+        if not h5py.is_hdf5(path):
+            raise DatabaseError(f"{path}: not an HDF5 file, so not a toolkit mouth database")
+        with h5py.File(path, "r") as f:
+            schema = f.attrs.get("schema")
+            if schema != SCHEMA:
+                raise DatabaseError(
+                    f"{path}: HDF5 file without the '{SCHEMA}' schema attribute "
+                    f"(found {schema!r}); it was not written by this toolkit"
+                )
+            version = int(f.attrs.get("schema_version", -1))
+            if version != SCHEMA_VERSION:
+                raise DatabaseError(
+                    f"{path}: schema version {version}, but this toolkit reads version "
+                    f"{SCHEMA_VERSION}; rebuild the database with this version"
+                )
+            for key in REQUIRED:
+                if key not in f:
+                    raise DatabaseError(f"{path}: missing dataset '/{key}'")
+            for key in ("fps", "phone_inventory"):
+                if key not in f.attrs:
+                    raise DatabaseError(f"{path}: missing root attribute '{key}'")
+            segments = None
+            if "alignment" in f:
+                segments = {k: f["alignment"][k][()] for k in ("os", "start", "end", "phone")}
+            bg = bgm = None
+            if "background" in f:
+                bg = f["background/frames"][()]
+                bgm = f["background/mouth"][()]
+            art, art_names = None, ()
+            if "articulation" in f:
+                art = f["articulation"][()]
+                art_names = tuple(json.loads(f["articulation"].attrs.get("names", "[]")))
+            names = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/name"][()]]
+            texts = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/text"][()]]
+            try:
+                return cls(
+                    images=f["images"][()], os=f["os"][()], fn=f["fn"][()],
+                    phone=f["phone"][()], geometry=f["geometry"][()],
+                    fps=float(f.attrs["fps"]),
+                    inventory=tuple(json.loads(f.attrs["phone_inventory"])),
+                    sequence_names=names, sequence_texts=texts,
+                    provenance=json.loads(f.attrs.get("provenance", "{}")),
+                    articulation=art, articulation_names=art_names,
+                    background=bg, background_mouth=bgm, segments=segments, path=str(path),
+                )
+            except DatabaseError:
+                raise
+            except (ValueError, TypeError) as e:
+                raise DatabaseError(f"{path}: malformed database: {e}") from None
+
+
+def load_database(path) -> Database:
+    """Read and check the mouth database at ``path``."""
+    return Database.load(path)

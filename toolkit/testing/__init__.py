@@ -1,0 +1,30 @@
+"""Conformance checks for plugin authors, modelled on scikit-learn's ``check_estimator``.
+
+``check_feature_extractor`` and ``check_selector`` run every guarantee a plugin must keep;
+``parametrize_with_checks`` turns them into one pytest test per check, whose id is the check's
+name, so a failing guarantee can be rerun alone. A third-party package runs exactly the checks
+the built-in plugins pass.
+"""
+
+from __future__ import annotations
+
+_LAZY = {
+    "check_feature_extractor": "toolkit.testing.features",
+    "feature_checks": "toolkit.testing.features",
+    "check_selector": "toolkit.testing.selectors",
+    "selector_checks": "toolkit.testing.selectors",
+    "brute_force_path": "toolkit.testing.selectors",
+    "random_lattice": "toolkit.testing.selectors",
+    "parametrize_with_checks": "toolkit.testing._parametrize",
+    "random_database": "toolkit.testing.fixtures",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'toolkit.testing' has no attribute {name!r}")
