@@ -263,6 +263,7 @@ def read_htk(path, inventory=DEFAULT_INVENTORY) -> Alignment:
 # --------------------------------------------------------------------------------------
 _KEY_VALUE = re.compile(r"^[A-Za-z][\w ?]*?\s*=\s*(.*)$")
 _HEADER_ONLY = re.compile(r"^(item|intervals|points)\s*\[\d*\]\s*:?\s*$")
+_TIERS_FLAG = re.compile(r"^tiers\?\s*(.*)$")
 _SIZE_LINE = re.compile(r"^(intervals|points)\s*:\s*size\s*=\s*(\S+)")
 
 
@@ -287,7 +288,7 @@ def _tokens(text: str, path):
         if m:
             yield m.group(2), lineno
             continue
-        m = _KEY_VALUE.match(line)
+        m = _KEY_VALUE.match(line) or _TIERS_FLAG.match(line)
         value = m.group(1).strip() if m else line
         if value.startswith('"'):
             # A string may span lines; it ends at a quote not followed by another quote.
