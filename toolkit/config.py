@@ -1,0 +1,160 @@
+"""Experiment configuration: TOML files (tomllib) checked against the defaults.
+
+``DEFAULTS`` is the complete default configuration; ``configs/default.toml`` in the
+repository is the same thing written out for people to copy (a test keeps the two equal).
+A user's file, and command-line overrides on top of it, may only use keys that exist here;
+anything else is a :class:`~toolkit.errors.ConfigError` that lists the valid keys.
+Plugin parameters (``[features.params.lle]``) and cost parameters (``[costs]``) are checked
+by the plugin and by :class:`toolkit.costs.CostParams` when they are used.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+
+from toolkit.errors import ConfigError
+
+DEFAULTS: dict = {
+    "corpus": {
+        # a database file; empty: the built-in speaker, generated once and cached
+        "db": "",
+        "minutes": 10.0,
+        "fps": 25.0,
+        "size": 64,
+        "seed": 0,
+    },
+    "split": {
+        # held-out test sequences: this fraction of them, drawn with this seed ...
+        "test_fraction": 0.1,
+        "seed": 0,
+        # ... unless they are named here
+        "test_sequences": [],
+    },
+    "features": {
+        "names": ["lle", "pca"],
+        # per plugin: keyword arguments of its constructor, e.g. [features.params.lle]
+        "params": {},
+    },
+    "selectors": {
+        "names": ["viterbi", "beam", "greedy"],
+        "params": {},
+    },
+    # unit-selection cost parameters (SYSTEM.md section 3), see toolkit.costs.CostParams
+    "costs": {
+        "alpha_t": 1.0,
+        "alpha_c": 1.0,
+        "beta1": 1.0,
+        "beta2": 1.0,
+        "p": 5,
+        "n": 10,
+        "w_form": "bounded",
+        "backward_natural": False,
+        "max_candidates": 0,
+    },
+    "metrics": {
+        # bootstrap resamples for the 95% confidence intervals of the means
+        "bootstrap": 2000,
+        # significance level of the paired Wilcoxon signed-rank tests
+        "alpha": 0.05,
+        # frames in the report's frame strips
+        "strip_frames": 16,
+        # samples drawn for the embedding scatter of each feature space
+        "scatter_samples": 3000,
+    },
+    "run": {
+        "seed": 0,
+        "jobs": 1,
+    },
+}
+
+# Sections whose keys are free (plugin names -> their parameters).
+_FREE = {("features", "params"), ("selectors", "params")}
+
+
+def _check(user: dict, ref: dict, where: tuple, source: str) -> None:
+    for key, value in user.items():
+        path = where + (key,)
+        dotted = ".".join(path)
+        if where in _FREE:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: [{dotted}] must be a table of plugin parameters")
+            continue
+        if key not in ref:
+            valid = ", ".join(sorted(ref)) or "(none)"
+            section = ".".join(where) or "top level"
+            raise ConfigError(f"{source}: unknown key '{dotted}'; valid keys in {section}: {valid}")
+        expected = ref[key]
+        if isinstance(expected, dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: '{dotted}' must be a table ([{dotted}])")
+            _check(value, expected, path, source)
+            continue
+        if isinstance(expected, bool) != isinstance(value, bool) or not isinstance(
+            value, (type(expected), int) if isinstance(expected, float) else type(expected)
+        ):
+            raise ConfigError(
+                f"{source}: '{dotted}' must be {type(expected).__name__} like the default "
+                f"{expected!r}, got {value!r}"
+            )
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
+    """The defaults, updated by the TOML file at ``path`` and then by ``overrides``."""
+    cfg = copy.deepcopy(DEFAULTS)
+    if path is not None:
+        path = Path(path)
+        try:
+            user = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such config file") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        _check(user, DEFAULTS, (), str(path))
+        cfg = _merge(cfg, user)
+    if overrides:
+        _check(overrides, DEFAULTS, (), "command line")
+        cfg = _merge(cfg, overrides)
+    return cfg
+
+
+def dumps(cfg: dict) -> str:
+    """Write a config as TOML (the subset used here: tables, scalars, lists of scalars)."""
+    lines: list[str] = []
+
+    def scalar(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v)
+        return str(v)
+
+    def table(d, prefix):
+        flat = {k: v for k, v in d.items() if not isinstance(v, dict)}
+        if prefix and (flat or not d):
+            lines.append(f"[{'.'.join(prefix)}]")
+        for k, v in flat.items():
+            lines.append(f"{k} = {scalar(v)}")
+        if flat:
+            lines.append("")
+        for k, v in d.items():
+            if isinstance(v, dict):
+                table(v, prefix + [k])
+
+    table(cfg, [])
+    return "\n".join(lines).rstrip() + "\n"
