@@ -1,0 +1,203 @@
+"""Rendering: put selected mouth samples back into the face of a background sequence.
+
+Each selected normalised mouth image is warped with the similarity transform stored for the
+background frame it goes into (``db.background_mouth``: centre ``cx, cy`` in background
+pixels, ``scale`` background pixels per normalised-mouth pixel, ``angle`` in radians counter-
+clockwise as seen on screen) and blended in through a feathered elliptical alpha mask
+(SYSTEM.md section 2, step 5). The mask is 1 over the lips and falls smoothly to 0 before the
+edge of the mouth image, so the rectangle of the sample never shows; before blending, the
+mouth's colour is shifted so that its mean under the mask's border ring matches the
+background's there, which hides the illumination difference between the recording a sample
+came from and the background.
+
+An utterance longer than the background sequence ping-pongs over it (frames ``0 .. m-1``, then
+``m-2 .. 1``, then again), so head motion never jumps the way a plain loop would.
+
+The normalised mouth image's centre is its pixel-index centre ``((w - 1) / 2, (h - 1) / 2)``,
+which the transform sends to ``(cx, cy)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Default width of the soft edge, as a fraction of the ellipse radius.
+FEATHER = 0.35
+
+
+def background_index(t, m: int) -> np.ndarray:
+    """Background frame shown at output frame ``t`` for a background of ``m`` frames.
+
+    Ping-pong: ``0, 1, .., m-1, m-2, .., 1, 0, 1, ..``; no frame is shown twice in a row, so
+    there is no seam and no freeze.
+
+    Parameters
+    ----------
+    t : int or ndarray of int
+    m : int
+
+    Returns
+    -------
+    ndarray of int, same shape as ``t``
+    """
+    t = np.asarray(t, dtype=np.int64)
+    if m <= 1:
+        return np.zeros_like(t)
+    period = 2 * m - 2
+    k = np.mod(t, period)
+    return np.where(k < m, k, period - k)
+
+
+def feather_mask(h: int, w: int, feather: float = FEATHER) -> np.ndarray:
+    """A soft elliptical alpha mask inscribed in an ``h`` x ``w`` mouth image.
+
+    Alpha is 1 inside ``(1 - feather)`` of the ellipse radius and falls to 0 at the ellipse
+    (the image border along the axes) with a smoothstep, whose slope is 0 at both ends, so
+    the blend has no visible edge.
+
+    Parameters
+    ----------
+    h, w : int
+    feather : float in (0, 1]
+
+    Returns
+    -------
+    ndarray of shape (h, w), float32 in [0, 1]
+    """
+    if not 0 < feather <= 1:
+        raise ValueError(f"feather must be in (0, 1], got {feather}")
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rx, ry = w / 2.0, h / 2.0
+    r = np.hypot((u - (w - 1) / 2.0) / rx, (v - (h - 1) / 2.0) / ry)
+    x = np.clip((1.0 - r) / feather, 0.0, 1.0)
+    return (x * x * (3.0 - 2.0 * x)).astype(np.float32)
+
+
+def mouth_transform(pose, mouth_shape) -> np.ndarray:
+    """The 2x3 affine matrix sending normalised-mouth pixels to background pixels.
+
+    Parameters
+    ----------
+    pose : array of 4 floats
+        ``cx, cy, scale, angle`` (angle in radians, counter-clockwise on screen).
+    mouth_shape : (h, w)
+
+    Returns
+    -------
+    ndarray of shape (2, 3), float64
+    """
+    cx, cy, s, a = (float(x) for x in pose)
+    h, w = mouth_shape[:2]
+    c, sn = s * np.cos(a), s * np.sin(a)
+    # image y points down, so a counter-clockwise turn on screen is [[c, s], [-s, c]]
+    lin = np.array([[c, sn], [-sn, c]])
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    return np.hstack([lin, (np.array([cx, cy]) - lin @ centre)[:, None]])
+
+
+def _default_background(db):
+    """A plain face-coloured canvas, for databases without a background sequence."""
+    h, w = db.image_shape[:2]
+    H, W = 2 * h, 2 * w
+    colour = np.median(db.images[:, 0, :, :].reshape(-1, 3), axis=0).astype(np.uint8)
+    frames = np.broadcast_to(colour, (1, H, W, 3)).copy()
+    pose = np.array([[(W - 1) / 2.0, (H - 1) / 2.0, 1.0, 0.0]], np.float32)
+    return frames, pose
+
+
+def blend_mouth(frame, mouth, pose, mask, match_colour: bool = True) -> np.ndarray:
+    """Blend one mouth image into one background frame.
+
+    Parameters
+    ----------
+    frame : ndarray of shape (H, W, 3), uint8
+    mouth : ndarray of shape (h, w, 3), uint8
+    pose : array of 4 floats (cx, cy, scale, angle)
+    mask : ndarray of shape (h, w), float32
+        Alpha of the mouth image (see :func:`feather_mask`).
+    match_colour : bool
+        Shift the mouth's colour to match the background on the mask's border ring.
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), uint8 (a new array)
+    """
+    import cv2
+
+    out = frame.copy()
+    H, W = frame.shape[:2]
+    h, w = mouth.shape[:2]
+    M = mouth_transform(pose, (h, w))
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float)
+    pts = corners @ M.T
+    x0 = max(int(np.floor(pts[:, 0].min())) - 1, 0)
+    y0 = max(int(np.floor(pts[:, 1].min())) - 1, 0)
+    x1 = min(int(np.ceil(pts[:, 0].max())) + 2, W)
+    y1 = min(int(np.ceil(pts[:, 1].max())) + 2, H)
+    if x1 <= x0 or y1 <= y0:
+        return out  # the mouth is outside the frame
+    # warp only into the bounding box: a translation of the matrix, not of the image
+    Mr = M.copy()
+    Mr[:, 2] -= (x0, y0)
+    size = (x1 - x0, y1 - y0)
+    warped = cv2.warpAffine(mouth, Mr, size, flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    alpha = cv2.warpAffine(mask, Mr, size, flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)[..., None]
+    bg = out[y0:y1, x0:x1].astype(np.float32)
+    if match_colour:
+        ring = 4.0 * alpha * (1.0 - alpha)  # peaks where the mask is half on
+        wsum = float(ring.sum())
+        if wsum > 1e-6:
+            shift = ((bg - warped) * ring).sum(axis=(0, 1)) / wsum
+            warped += shift
+    out[y0:y1, x0:x1] = np.clip(bg + alpha * (warped - bg) + 0.5, 0, 255).astype(np.uint8)
+    return out
+
+
+def iter_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER,
+                match_colour: bool = True):
+    """Yield the rendered frames one at a time (see :func:`render_frames`)."""
+    indices = np.asarray(indices, dtype=np.int64)
+    if indices.ndim != 1:
+        raise ValueError(f"indices must be 1-D, got shape {indices.shape}")
+    if indices.size and (indices.min() < 0 or indices.max() >= len(db)):
+        raise IndexError(f"sample index out of range 0..{len(db) - 1}")
+    if db.background is not None and len(db.background):
+        frames, poses = db.background, db.background_mouth
+    else:
+        frames, poses = _default_background(db)
+    mask = feather_mask(*db.image_shape[:2], feather=feather)
+    bidx = background_index(np.arange(len(indices)) + int(start_frame), len(frames))
+    for i, b in zip(indices, bidx):
+        yield blend_mouth(frames[b], db.images[i], poses[b], mask, match_colour=match_colour)
+
+
+def render_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER,
+                  match_colour: bool = True) -> np.ndarray:
+    """Render the selected mouth samples into the database's background sequence.
+
+    Parameters
+    ----------
+    db : toolkit.database.Database
+        Needs ``images``; uses ``background`` (m, H, W, 3) and ``background_mouth`` (m, 4)
+        when present, else a plain canvas twice the mouth size.
+    indices : array of int, shape (T,)
+        Selected sample per output frame.
+    start_frame : int
+        Background frame (in ping-pong order) the first output frame uses.
+    feather : float in (0, 1]
+        Width of the mask's soft edge as a fraction of its radius.
+    match_colour : bool
+        Match the mouth's mean colour to the background on the mask border.
+
+    Returns
+    -------
+    ndarray of shape (T, H, W, 3), uint8
+    """
+    frames = list(iter_frames(db, indices, start_frame=start_frame, feather=feather,
+                              match_colour=match_colour))
+    if not frames:
+        bg = db.background if db.background is not None else _default_background(db)[0]
+        return np.zeros((0,) + bg.shape[1:], np.uint8)
+    return np.stack(frames)
