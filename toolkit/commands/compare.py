@@ -1,0 +1,81 @@
+"""`toolkit compare`: score every feature space x selector on held-out recorded sequences."""
+
+ORDER = 50
+
+
+def register(sub):
+    p = sub.add_parser(
+        "compare", help="compare feature spaces and selectors on held-out sequences",
+        description="Synthesise held-out recorded sequences from their phone alignments alone, "
+        "for every feature space x selector, score them against the recordings, and write "
+        "results.json, results.csv, report.html and report.md.")
+    p.add_argument("--features", help="comma-separated feature spaces (default: from the config)")
+    p.add_argument("--selectors", help="comma-separated selectors (default: from the config)")
+    p.add_argument("--config", help="TOML experiment config (default: configs/default.toml values)")
+    p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
+    p.add_argument("--out", help="output folder (default: reports/compare-YYYYmmdd-HHMMSS)")
+    p.add_argument("--jobs", type=int, help="parallel workers (default: from the config; -1: all)")
+    p.add_argument("--params", help="trained parameters (a trained.toml from `toolkit train`)")
+    p.add_argument("--seed", type=int, help="seed of the split and the statistics")
+    p.add_argument("--allow-own", action="store_true",
+                   help="sanity check: let each test sequence's own frames be candidates")
+    p.set_defaults(func=run)
+
+
+def overrides_from_args(args) -> dict:
+    """Command-line flags as config overrides (shared by compare and train)."""
+    ov = {}
+    if getattr(args, "features", None):
+        ov.setdefault("features", {})["names"] = [s.strip() for s in args.features.split(",") if s.strip()]
+    if getattr(args, "selectors", None):
+        ov.setdefault("selectors", {})["names"] = [s.strip() for s in args.selectors.split(",") if s.strip()]
+    if getattr(args, "db", None):
+        ov.setdefault("corpus", {})["db"] = args.db
+    if getattr(args, "jobs", None) is not None:
+        ov.setdefault("run", {})["jobs"] = args.jobs
+    if getattr(args, "seed", None) is not None:
+        ov.setdefault("run", {})["seed"] = args.seed
+        ov.setdefault("split", {})["seed"] = args.seed
+    return ov
+
+
+def load_params_file(path) -> dict:
+    """The ``[costs]`` table of a trained.toml, checked like a config."""
+    from toolkit.config import load_config
+
+    import tomllib
+
+    from toolkit.errors import ConfigError
+
+    try:
+        data = tomllib.loads(open(path, encoding="utf-8").read())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such parameters file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    if "costs" not in data:
+        raise ConfigError(f"{path}: no [costs] table; expected a trained.toml from `toolkit train`")
+    return load_config(overrides={"costs": data["costs"]})["costs"]
+
+
+def run(args):
+    import time
+    from pathlib import Path
+
+    from toolkit.config import load_config
+    from toolkit.harness import run_compare, write_results
+    from toolkit.report import render_report, terminal_table
+
+    ov = overrides_from_args(args)
+    if args.params:
+        ov["costs"] = load_params_file(args.params)
+    cfg = load_config(args.config, ov)
+    out = Path(args.out or f"reports/compare-{time.strftime('%Y%m%d-%H%M%S')}")
+    res = run_compare(cfg, allow_own=args.allow_own)
+    write_results(res, out)
+    paths = render_report(res, out)
+    print()
+    print(terminal_table(res))
+    print(f"\nwrote {out / 'results.json'}, {out / 'results.csv'}, {paths['html']}, {paths['md']} "
+          f"({res['wall_seconds']:.0f} s)")
+    return 0

@@ -1,0 +1,409 @@
+"""Reports rendered from a results file alone: ``report.html`` (self-contained, figures
+embedded) and ``report.md`` (figures beside it in ``figures/``).
+
+The renderer only lays out what the results file holds: it computes no metric, statistic or
+selection (STYLE.md: results are rendered from JSON, never computed inside the renderer).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+from toolkit._io import write_bytes_atomic, write_text_atomic
+
+RANKED = ["pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
+          "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
+          "change_p95_ratio", "feature_distance", "rtf"]
+TERMINAL = ["pixel_rmse", "ssim", "height_rmse", "height_corr", "articulation_rmse",
+            "jumps_per_s", "mean_run", "rtf"]
+VISEME_COLOURS = {
+    "silence": "#9e9e9e", "bilabial": "#d62728", "labiodental": "#ff7f0e", "dental": "#8c564b",
+    "alveolar": "#bcbd22", "postalveolar": "#e377c2", "velar": "#7f7f7f", "rounded": "#1f77b4",
+    "open": "#2ca02c", "spread": "#9467bd", "other": "#17becf",
+}
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        if abs(v) >= 1000:
+            return f"{v:.0f}"
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _ok_combos(res):
+    return [k for k, c in res["combinations"].items() if c["status"] == "ok" or c["sequences"]]
+
+
+def _not_worse_than_best(res, metric, key):
+    """True when ``key`` is not significantly different from the best on ``metric``."""
+    best = res["summary"]["best"].get(metric)
+    if best is None or key == best:
+        return False
+    for t in res["summary"]["tests"].get(metric, []):
+        if {t["a"], t["b"]} == {best, key}:
+            return not t["significant"]
+    return False
+
+
+# --------------------------------------------------------------------------------------
+# figures
+# --------------------------------------------------------------------------------------
+def _fig_png(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def figures(res) -> dict:
+    """Name -> (PNG bytes, caption) for every figure the results allow."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    figs = {}
+    means = res["summary"]["means"]
+    combos = [k for k in _ok_combos(res) if means.get(k)]
+    feats = sorted({res["combinations"][k]["features"] for k in combos})
+    fcol = {f: plt.cm.tab10(i % 10) for i, f in enumerate(feats)}
+    sels = sorted({res["combinations"][k]["selector"] for k in combos})
+    hatches = {s: h for s, h in zip(sels, ["", "//", "..", "xx", "\\\\", "oo"])}
+
+    # metric bar charts with 95% CIs
+    metrics = [m for m in RANKED if any(m in means.get(k, {}) for k in combos)]
+    if metrics and combos:
+        ncol = 4
+        nrow = int(np.ceil(len(metrics) / ncol))
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+        for ax, m in zip(axes.flat, metrics):
+            ks = [k for k in combos if m in means[k]]
+            mu = np.array([means[k][m]["mean"] if means[k][m]["mean"] is not None else np.nan
+                           for k in ks], float)
+            lo = np.array([means[k][m]["ci_low"] if means[k][m]["ci_low"] is not None else np.nan
+                           for k in ks], float)
+            hi = np.array([means[k][m]["ci_high"] if means[k][m]["ci_high"] is not None else np.nan
+                           for k in ks], float)
+            err = np.vstack([np.nan_to_num(mu - lo), np.nan_to_num(hi - mu)])
+            x = np.arange(len(ks))
+            for i, k in enumerate(ks):
+                c = res["combinations"][k]
+                ax.bar(x[i], mu[i], color=fcol[c["features"]], hatch=hatches[c["selector"]],
+                       edgecolor="black", linewidth=0.5)
+            ax.errorbar(x, mu, yerr=err, fmt="none", ecolor="black", capsize=3)
+            ax.set_xticks(x, ks, rotation=35, ha="right", fontsize=8)
+            d = res["metrics"][m]["direction"]
+            arrow = " (higher better)" if d > 0 else " (lower better)" if d < 0 else ""
+            ax.set_title(res["metrics"][m]["label"] + arrow, fontsize=9)
+            ax.tick_params(axis="y", labelsize=8)
+        for ax in list(axes.flat)[len(metrics):]:
+            ax.axis("off")
+        fig.suptitle("Means over test sequences with bootstrap 95% confidence intervals", fontsize=11)
+        fig.tight_layout()
+        figs["metrics"] = (_fig_png(fig), "Metric means over the test sequences, with bootstrap "
+                           "95% confidence intervals (colour: feature space, hatching: selector).")
+
+    ill = res.get("illustrations") or {}
+    # recorded vs synthesised mouth height
+    if ill.get("synthesised_height"):
+        fps = ill["fps"]
+        rec = np.array(ill["recorded_height"], float)
+        fig, ax = plt.subplots(figsize=(12, 3.8))
+        t = np.arange(len(rec)) / fps
+        ax.plot(t, rec, color="black", lw=2.2, label="recorded")
+        for k, h in sorted(ill["synthesised_height"].items()):
+            h = np.array(h, float)
+            ax.plot(np.arange(len(h)) / fps, h, lw=1.2, label=k)
+        ph = ill["phones"]
+        change = [0] + [i for i in range(1, len(ph)) if ph[i] != ph[i - 1]]
+        top = np.nanmax(rec) * 1.05 if len(rec) else 1
+        for a, b in zip(change, change[1:] + [len(ph)]):
+            if ph[a] not in ("SIL", "SP"):
+                ax.text((a + b) / 2 / fps, top, ph[a], ha="center", fontsize=7, rotation=90)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("mouth height (px)")
+        ax.set_title(f"Mouth height of test sequence {ill['sequence']}: \"{ill['text']}\"",
+                     fontsize=10)
+        ax.legend(fontsize=8, ncol=4, loc="lower right")
+        figs["trajectory"] = (_fig_png(fig), "Recorded versus synthesised mouth height of one "
+                              "test sequence, with its phones.")
+
+    # frame strips (the source's Fig. 6)
+    strip = ill.get("strip")
+    if strip and strip.get("synthesised"):
+        import cv2
+
+        def dec(b64):
+            arr = np.frombuffer(base64.b64decode(b64), np.uint8)
+            return cv2.cvtColor(cv2.imdecode(arr, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+        rows = [("recorded", dec(strip["recorded"]), None)]
+        rows += [(k, dec(v["png"]), v["sources"]) for k, v in sorted(strip["synthesised"].items())]
+        n = len(strip["phones"])
+        h, w = rows[0][1].shape[:2]
+        fig, axes = plt.subplots(len(rows), 1, figsize=(min(18, 1.05 * n), 1.35 * len(rows) + 0.4),
+                                 squeeze=False)
+        for ax, (label, img, src) in zip(axes[:, 0], rows):
+            ax.imshow(img, interpolation="nearest")
+            ax.set_yticks([])
+            ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
+            ax.set_xticks([(i + 0.5) * w / n for i in range(n)])
+            if src is None:
+                ax.set_xticklabels([f"{p}\n{strip['first_frame'] + i}"
+                                    for i, p in enumerate(strip["phones"])], fontsize=7)
+                ax.xaxis.tick_top()
+            else:
+                ax.set_xticklabels(src, fontsize=5.5, rotation=30)
+        fig.suptitle(f"Frames {strip['first_frame']}-{strip['first_frame'] + n - 1} of "
+                     f"{ill['sequence']}: phone and frame above, source sequence:frame of each "
+                     "selected sample below", fontsize=9)
+        fig.tight_layout()
+        figs["strips"] = (_fig_png(fig), "Recorded and synthesised mouths, frame by frame.")
+
+    # embedding scatter (the source's Fig. 3)
+    sc = ill.get("scatter") or {}
+    if sc:
+        fig, axes = plt.subplots(1, len(sc), figsize=(5.2 * len(sc), 4.6), squeeze=False)
+        for ax, (fname, d) in zip(axes[0], sorted(sc.items())):
+            vis = np.array(d["viseme"])
+            x, y = np.array(d["x"], float), np.array(d["y"], float)
+            for v, col in VISEME_COLOURS.items():
+                sel = vis == v
+                if sel.any():
+                    ax.scatter(x[sel], y[sel], s=4, color=col, label=v, alpha=0.6, linewidths=0)
+            ax.set_title(f"{fname}: first two coordinates", fontsize=10)
+            ax.set_xlabel(d["columns"][0] if d.get("columns") else "1")
+            ax.set_ylabel(d["columns"][1] if d.get("columns") else "2")
+        axes[0][-1].legend(fontsize=7, markerscale=3, loc="center left", bbox_to_anchor=(1, 0.5))
+        fig.tight_layout()
+        figs["scatter"] = (_fig_png(fig), "Every feature space's first two coordinates, one "
+                           "point per sample, coloured by viseme class.")
+
+    # cost breakdown per combination
+    costs = {k: res["combinations"][k]["cost"] for k in combos if res["combinations"][k]["cost"]}
+    if costs:
+        cp = res["cost_params"]
+        ks = sorted(costs)
+        tc = np.array([cp["alpha_t"] * costs[k]["tc"] for k in ks])
+        g = np.array([cp["alpha_c"] * costs[k]["g"] for k in ks])
+        f = np.array([cp["alpha_c"] * costs[k]["f"] for k in ks])
+        fig, ax = plt.subplots(figsize=(max(5, 1.1 * len(ks) + 2), 3.8))
+        x = np.arange(len(ks))
+        ax.bar(x, tc, label="alpha_t * TC (target)", color="#4c72b0")
+        ax.bar(x, g, bottom=tc, label="alpha_c * g (skips and jumps)", color="#dd8452")
+        ax.bar(x, f, bottom=tc + g, label="alpha_c * f (feature step)", color="#55a868")
+        ax.set_xticks(x, ks, rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel("mean cost per frame")
+        ax.set_title("Where the cost goes (f is in each space's own units)", fontsize=10)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        figs["costs"] = (_fig_png(fig), "Mean cost per frame of the selected paths, split into "
+                         "target cost, skip/jump penalty and feature step.")
+
+    # runtimes
+    fi = {k: v for k, v in res["features"].items() if v.get("ok")}
+    if fi or combos:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+        names = sorted(fi)
+        axes[0].bar(names, [fi[n]["fit_seconds"] for n in names], color=[fcol.get(n) for n in names])
+        axes[0].set_ylabel("fit time (s)")
+        axes[0].set_title("Feature-space fit (first fit; cached after)", fontsize=10)
+        ks = [k for k in combos if "rtf" in means[k]]
+        axes[1].bar(ks, [means[k]["rtf"]["mean"] or 0 for k in ks],
+                    color=[fcol[res["combinations"][k]["features"]] for k in ks])
+        axes[1].set_yscale("log")
+        axes[1].set_ylabel("real-time factor")
+        axes[1].set_title("Selection speed: seconds of speech per second", fontsize=10)
+        axes[1].tick_params(axis="x", rotation=30, labelsize=8)
+        fig.tight_layout()
+        figs["runtimes"] = (_fig_png(fig), "Fit times of the feature spaces and real-time factors "
+                            "of the selections.")
+    return figs
+
+
+# --------------------------------------------------------------------------------------
+# tables
+# --------------------------------------------------------------------------------------
+def summary_rows(res, metrics=None):
+    """(header, rows) of the summary table: mean [95% CI] per combination and metric.
+
+    The best value per metric carries ``*``; ``~`` marks values not significantly different
+    from the best (paired Wilcoxon, Holm-adjusted).
+    """
+    means = res["summary"]["means"]
+    combos = [k for k in _ok_combos(res) if means.get(k)]
+    metrics = metrics or [m for m in RANKED if any(m in means[k] for k in combos)]
+    header = ["combination"] + metrics
+    rows = []
+    for k in combos:
+        row = [k]
+        for m in metrics:
+            v = means[k].get(m)
+            if v is None:
+                row.append("n/a")
+                continue
+            cell = _fmt(v["mean"])
+            if res["summary"]["best"].get(m) == k:
+                cell += " *"
+            elif _not_worse_than_best(res, m, k):
+                cell += " ~"
+            row.append(cell)
+        rows.append(row)
+    return header, rows
+
+
+def terminal_table(res) -> str:
+    header, rows = summary_rows(res, [m for m in TERMINAL
+                                      if any(m in v for v in res["summary"]["means"].values())])
+    widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(header, widths))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths)) for r in rows]
+    failed = [(k, c["error"]) for k, c in res["combinations"].items() if c["status"] != "ok"]
+    for k, e in failed:
+        lines.append(f"FAILED {k}: {e}")
+    lines.append("* best   ~ not significantly different from the best "
+                 f"(paired Wilcoxon, Holm, alpha={res['summary']['alpha']})")
+    return "\n".join(lines)
+
+
+def _ci_cell(v):
+    if v is None:
+        return "n/a"
+    if v["ci_low"] is None:
+        return _fmt(v["mean"])
+    return f"{_fmt(v['mean'])} [{_fmt(v['ci_low'])}, {_fmt(v['ci_high'])}]"
+
+
+def _md_table(header, rows):
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _sections(res):
+    """The report's text content, as (title, markdown-ish blocks) for both renderers."""
+    means = res["summary"]["means"]
+    combos = [k for k in _ok_combos(res) if means.get(k)]
+    corpus = res["corpus"]
+    synthetic = "SYNTHETIC (built-in procedural speaker)" if corpus["synthetic"] else "recorded"
+    intro = [
+        f"Corpus: `{corpus['path']}` ({synthetic}), {corpus['samples']} samples, "
+        f"{corpus['sequences']} sequences at {corpus['fps']:g} fps, content hash "
+        f"`{corpus['content_hash'][:16]}`.",
+        f"Test sequences ({len(res['split']['test'])}, held out of the candidates and of every "
+        f"feature fit): {', '.join(res['split']['test'])}.",
+        "Cost parameters: " + ", ".join(f"{k}={v}" for k, v in res["cost_params"].items()) + ".",
+    ]
+    if res.get("allow_own"):
+        intro.append("**Sanity run: each test sequence's own frames were allowed as candidates.**")
+    header, rows = summary_rows(res)
+    ci_header = ["combination"] + [m for m in RANKED if any(m in means[k] for k in combos)]
+    ci_rows = [[k] + [_ci_cell(means[k].get(m)) for m in ci_header[1:]] for k in combos]
+    tests = []
+    for m, ts in res["summary"]["tests"].items():
+        for t in ts:
+            tests.append([m, t["a"], t["b"], t["n"], _fmt(t["median_diff"]), _fmt(t["p"]),
+                          _fmt(t["p_holm"]), "yes" if t["significant"] else "no"])
+    failed = [[k, c["error"]] for k, c in res["combinations"].items() if c["status"] != "ok"]
+    return intro, (header, rows), (ci_header, ci_rows), tests, failed
+
+
+def render_markdown(res, fig_names: dict) -> str:
+    intro, (h, rows), (ch, crows), tests, failed = _sections(res)
+    md = [f"# Comparison report", ""] + [f"- {x}" for x in intro] + [""]
+    md += ["## Summary", "", "`*` best, `~` not significantly different from the best "
+           f"(paired Wilcoxon signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
+           "`feature_distance` is measured in each feature space's own units and is not "
+           "comparable across feature spaces.", "", _md_table(h, rows), ""]
+    md += ["## Means with bootstrap 95% confidence intervals", "", _md_table(ch, crows), ""]
+    for name, (fname, caption) in fig_names.items():
+        md += [f"## {caption.split(':')[0].split(',')[0]}", "", f"![{caption}](figures/{fname})",
+               "", caption, ""]
+    if tests:
+        md += ["## Paired tests", "", _md_table(["metric", "a", "b", "n", "median a-b", "p",
+                                                  "p (Holm)", "significant"], tests), ""]
+    if failed:
+        md += ["## Failed combinations", "", _md_table(["combination", "error"], failed), ""]
+    md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
+           "environment": res["environment"], "plugins": res["plugins"]}, indent=1), "```", ""]
+    return "\n".join(md)
+
+
+def render_html(res, figs: dict) -> str:
+    intro, (h, rows), (ch, crows), tests, failed = _sections(res)
+    e = html.escape
+
+    def table(header, rows, cls=""):
+        out = [f'<table class="{cls}"><tr>' + "".join(f"<th>{e(str(x))}</th>" for x in header)
+               + "</tr>"]
+        for r in rows:
+            cells = []
+            for c in r:
+                s = e(str(c))
+                if s.endswith(" *"):
+                    s = f"<b>{s[:-2]}</b>&nbsp;&#9733;"
+                elif s.endswith(" ~"):
+                    s = f"{s[:-2]}&nbsp;&asymp;"
+                cells.append(f"<td>{s}</td>")
+            out.append("<tr>" + "".join(cells) + "</tr>")
+        return "\n".join(out) + "</table>"
+
+    def md_inline(s):
+        s = e(s)
+        parts = s.split("`")
+        s = "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+        parts = s.split("**")
+        return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+
+    body = ["<h1>Comparison report</h1>", "<ul>" + "".join(f"<li>{md_inline(x)}</li>" for x in intro)
+            + "</ul>", "<h2>Summary</h2>",
+            "<p>&#9733; best; &asymp; not significantly different from the best (paired Wilcoxon "
+            f"signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
+            "<code>feature_distance</code> is in each feature space's own units and is not "
+            "comparable across feature spaces.</p>", table(h, rows, "summary"),
+            "<h2>Means with bootstrap 95% confidence intervals</h2>", table(ch, crows)]
+    for name, (png, caption) in figs.items():
+        b64 = base64.b64encode(png).decode("ascii")
+        body += [f'<figure><img alt="{e(name)}" src="data:image/png;base64,{b64}">'
+                 f"<figcaption>{e(caption)}</figcaption></figure>"]
+    if tests:
+        body += ["<h2>Paired tests</h2>", table(["metric", "a", "b", "n", "median a-b", "p",
+                                                 "p (Holm)", "significant"], tests)]
+    if failed:
+        body += ["<h2>Failed combinations</h2>", table(["combination", "error"], failed)]
+    repro = json.dumps({"config": res["config"], "environment": res["environment"],
+                        "plugins": res["plugins"], "corpus": res["corpus"]}, indent=1)
+    body += ["<h2>Reproduction</h2>", f"<pre>{e(repro)}</pre>"]
+    style = ("body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;}"
+             "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
+             "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
+             "th{background:#f0f0f0}td:first-child{text-align:left}"
+             "figure{margin:1.5em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}"
+             "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}")
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>toolkit comparison</title>"
+            f"<style>{style}</style></head><body>" + "\n".join(body) + "</body></html>\n")
+
+
+def render_report(res: dict, out_dir) -> dict:
+    """Write report.html, report.md and figures/*.png into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    figs = figures(res)
+    names = {}
+    for name, (png, caption) in figs.items():
+        write_bytes_atomic(out / "figures" / f"{name}.png", png)
+        names[name] = (f"{name}.png", caption)
+    write_text_atomic(out / "report.md", render_markdown(res, names))
+    write_text_atomic(out / "report.html", render_html(res, figs))
+    return {"html": out / "report.html", "md": out / "report.md"}
