@@ -1,0 +1,100 @@
+"""MP4 writing: the video decodes with every frame, and the speech lasts as long as the video."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.errors import ToolkitError
+from toolkit.video import read_mp4, video_codec, write_mp4
+
+
+def _ramp(T, h=48, w=64):
+    frames = np.zeros((T, h, w, 3), np.uint8)
+    frames[..., 0] = np.linspace(0, 250, T).astype(np.uint8)[:, None, None]
+    frames[:, :, : w // 2, 1] = 200  # a left/right pattern to check orientation
+    return frames
+
+
+def _tone(seconds, sr):
+    t = np.arange(int(round(seconds * sr))) / sr
+    return (0.3 * np.sin(2 * np.pi * 440 * t) * 32767).astype(np.int16)
+
+
+@pytest.mark.parametrize("fps", [25.0, 30.0])
+def test_video_decodes_with_every_frame_and_its_content(tmp_path, fps):
+    T = 37
+    frames = _ramp(T)
+    info = write_mp4(tmp_path / "v.mp4", frames, fps)
+    back = read_mp4(tmp_path / "v.mp4")
+    assert info["frames"] == back["n_frames"] == T
+    assert back["fps"] == pytest.approx(fps)
+    assert back["duration"] == pytest.approx(T / fps)
+    assert back["frames"].shape == frames.shape
+    # H.264 at crf 18 is close to lossless on flat areas
+    err = np.abs(back["frames"].astype(int) - frames.astype(int))
+    assert np.median(err) <= 2 and err.mean() < 3
+    assert back["audio"] is None
+
+
+def test_h264_is_used_when_pyav_has_it(tmp_path):
+    write_mp4(tmp_path / "v.mp4", _ramp(5), 25)
+    codec = read_mp4(tmp_path / "v.mp4", with_frames=False)["video_codec"]
+    assert (codec == "h264") == (video_codec() in ("libx264", "h264", "libopenh264"))
+
+
+def test_audio_length_matches_video_length_within_one_frame(tmp_path):
+    fps, sr = 25.0, 22050
+    T = 50
+    audio = _tone(T / fps, sr)
+    write_mp4(tmp_path / "a.mp4", _ramp(T), fps, audio=audio, sample_rate=sr)
+    back = read_mp4(tmp_path / "a.mp4", with_frames=False)
+    assert back["n_frames"] == T
+    assert back["audio_start"] == pytest.approx(0.0, abs=1e-3)
+    audio_s = len(back["audio"]) / back["sample_rate"]
+    assert abs(audio_s - T / fps) < 1.0 / fps
+    # it is the same sound: the 440 Hz tone dominates the spectrum
+    spec = np.abs(np.fft.rfft(back["audio"]))
+    freq = np.fft.rfftfreq(len(back["audio"]), 1.0 / back["sample_rate"])
+    assert abs(freq[np.argmax(spec)] - 440) < 5
+
+
+def test_odd_frame_sizes_are_padded_to_even(tmp_path):
+    info = write_mp4(tmp_path / "o.mp4", _ramp(4, h=33, w=45), 25)
+    assert (info["height"], info["width"]) == (34, 46)
+    assert read_mp4(tmp_path / "o.mp4")["frames"].shape == (4, 34, 46, 3)
+
+
+def test_frames_may_come_from_a_generator(tmp_path):
+    frames = _ramp(9)
+    seen = []
+    write_mp4(tmp_path / "g.mp4", (f for f in frames), 25, progress=seen.append)
+    assert seen == list(range(1, 10))
+    assert read_mp4(tmp_path / "g.mp4", with_frames=False)["n_frames"] == 9
+
+
+def test_bad_input_is_an_error_and_leaves_no_file(tmp_path):
+    out = tmp_path / "bad.mp4"
+    with pytest.raises(ToolkitError, match="no video frames"):
+        write_mp4(out, np.zeros((0, 8, 8, 3), np.uint8), 25)
+    with pytest.raises(ToolkitError, match=r"uint8 \(H, W, 3\)"):
+        write_mp4(out, np.zeros((2, 8, 8), np.uint8), 25)
+    with pytest.raises(ToolkitError, match="positive"):
+        write_mp4(out, _ramp(2), 0)
+    with pytest.raises(ToolkitError, match="sample_rate"):
+        write_mp4(out, _ramp(2), 25, audio=np.zeros(100, np.int16))
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_an_existing_file_survives_a_failed_write(tmp_path):
+    out = tmp_path / "keep.mp4"
+    write_mp4(out, _ramp(3), 25)
+    before = out.read_bytes()
+
+    def broken():
+        yield _ramp(1)[0]
+        raise RuntimeError("renderer failed")
+
+    with pytest.raises(RuntimeError, match="renderer failed"):
+        write_mp4(out, broken(), 25)
+    assert out.read_bytes() == before

@@ -1,0 +1,193 @@
+"""MP4 files: write rendered frames with their speech (H.264 + AAC, in sync) and read them back.
+
+PyAV ships FFmpeg's libraries, so no system FFmpeg is needed. The video is H.264 (the
+``libx264`` encoder when PyAV's FFmpeg has it, else FFmpeg's other H.264 encoders, else
+MPEG-4 part 2; :func:`video_codec` says which), ``yuv420p`` so that every player shows it,
+with frame ``i`` at time ``i / fps``. Frames with an odd width or height are padded by one
+replicated row or column, which 4:2:0 chroma needs.
+
+The audio is AAC at 48 kHz (speech is resampled to it: AAC's encoder delay is 1024 samples,
+21 ms at 48 kHz, less than a video frame; at espeak-ng's 22.05 kHz it would be 46 ms),
+starting at time 0 with the first video frame. The file is written to a temporary file and
+renamed into place.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+from toolkit._io import atomic_path
+from toolkit.errors import ToolkitError
+
+#: Sample rate of the AAC track.
+AUDIO_RATE = 48000
+_H264 = ("libx264", "h264", "libopenh264")
+
+
+def video_codec() -> str:
+    """Name of the video encoder :func:`write_mp4` uses with this PyAV build."""
+    import av
+
+    for name in _H264:
+        try:
+            av.codec.Codec(name, "w")
+            return name
+        except Exception:  # noqa: BLE001 - PyAV raises different types per version
+            continue
+    return "mpeg4"
+
+
+def _fps_fraction(fps) -> Fraction:
+    f = float(fps)
+    if not (f > 0 and np.isfinite(f)):
+        raise ToolkitError(f"frame rate must be a positive number, got {fps}")
+    return Fraction(f).limit_denominator(1001)
+
+
+def _even(frame: np.ndarray) -> np.ndarray:
+    h, w = frame.shape[:2]
+    if h % 2 or w % 2:
+        frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    return np.ascontiguousarray(frame)
+
+
+def _audio_frames(audio, sample_rate):
+    """Speech as float mono, resampled to :data:`AUDIO_RATE`, as PyAV audio frames."""
+    import av
+
+    a = np.asarray(audio)
+    if a.ndim != 1:
+        raise ToolkitError(f"audio must be mono, shape (n_samples,), got {a.shape}")
+    if a.dtype.kind in "iu":
+        a = a.astype(np.float32) / 32768.0
+    a = np.ascontiguousarray(a.astype(np.float32)[None, :])
+    frame = av.AudioFrame.from_ndarray(a, format="flt", layout="mono")
+    frame.sample_rate = int(sample_rate)
+    frame.pts = 0
+    frame.time_base = Fraction(1, int(sample_rate))
+    resampler = av.AudioResampler(format="fltp", layout="mono", rate=AUDIO_RATE,
+                                  frame_size=1024)
+    out = list(resampler.resample(frame)) + list(resampler.resample(None))
+    return out
+
+
+def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
+              progress=None) -> dict:
+    """Write ``frames`` (and optionally mono speech) as an MP4 file, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+    frames : ndarray of shape (T, H, W, 3) uint8, or an iterable of (H, W, 3) uint8 frames
+        RGB video frames; an iterable is encoded as it is produced.
+    fps : float
+    audio : ndarray of shape (n_samples,), int16 or float in [-1, 1], optional
+    sample_rate : int
+        Needed with ``audio``.
+    crf : int
+        x264 constant rate factor (lower is better; 18 is visually lossless).
+    progress : callable, optional
+        Called with the number of frames written so far.
+
+    Returns
+    -------
+    dict
+        ``frames``, ``fps``, ``width``, ``height``, ``video_codec``, ``audio_codec``,
+        ``duration`` (seconds of video), ``audio_duration`` (seconds of input speech).
+    """
+    import av
+
+    rate = _fps_fraction(fps)
+    if audio is not None and not sample_rate:
+        raise ToolkitError("audio given without its sample_rate")
+    codec = video_codec()
+    n = 0
+    info = {"fps": float(fps), "video_codec": codec, "audio_codec": None,
+            "audio_duration": None}
+    with atomic_path(path, suffix=".mp4.tmp") as tmp:
+        with av.open(str(tmp), mode="w", format="mp4") as container:
+            vs = container.add_stream(codec, rate=rate)
+            vs.pix_fmt = "yuv420p"
+            if codec == "libx264":
+                vs.options = {"crf": str(crf), "preset": "veryfast"}
+            vs.codec_context.time_base = 1 / rate
+            astream = None
+            if audio is not None:
+                astream = container.add_stream("aac", rate=AUDIO_RATE)
+                astream.layout = "mono"
+                info["audio_codec"] = "aac"
+                info["audio_duration"] = len(audio) / float(sample_rate)
+            for frame in frames:
+                frame = np.asarray(frame)
+                if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+                    raise ToolkitError(f"video frames must be uint8 (H, W, 3), got "
+                                       f"{frame.dtype} {frame.shape}")
+                frame = _even(frame)
+                if n == 0:
+                    vs.height, vs.width = frame.shape[:2]
+                    info["height"], info["width"] = frame.shape[:2]
+                vf = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                vf.pts = n
+                vf.time_base = 1 / rate
+                for packet in vs.encode(vf):
+                    container.mux(packet)
+                n += 1
+                if progress is not None:
+                    progress(n)
+            if n == 0:
+                raise ToolkitError(f"no video frames to write to {path}")
+            for packet in vs.encode(None):
+                container.mux(packet)
+            if astream is not None:
+                pts = 0
+                for af in _audio_frames(audio, sample_rate):
+                    af.pts = pts
+                    af.time_base = Fraction(1, AUDIO_RATE)
+                    pts += af.samples
+                    for packet in astream.encode(af):
+                        container.mux(packet)
+                for packet in astream.encode(None):
+                    container.mux(packet)
+    info["frames"] = n
+    info["duration"] = n / float(rate)
+    return info
+
+
+def read_mp4(path, with_frames: bool = True) -> dict:
+    """Decode an MP4 file back into arrays (for tests and for looking at results).
+
+    Returns
+    -------
+    dict
+        ``frames`` ndarray (T, H, W, 3) uint8 (None if ``with_frames`` is False), ``n_frames``,
+        ``fps``, ``video_codec``, ``audio`` ndarray (n_samples,) float32 or None,
+        ``sample_rate``, ``audio_start`` (seconds), ``duration`` (seconds of video).
+    """
+    import av
+
+    out = {"frames": None, "audio": None, "sample_rate": None, "audio_start": None}
+    with av.open(str(path)) as container:
+        vs = container.streams.video[0]
+        out["fps"] = float(vs.average_rate or vs.guessed_rate)
+        out["video_codec"] = vs.codec_context.name
+        frames = [f.to_ndarray(format="rgb24") if with_frames else None
+                  for f in container.decode(vs)]
+        out["n_frames"] = len(frames)
+        if with_frames:
+            out["frames"] = np.stack(frames) if frames else None
+    with av.open(str(path)) as container:
+        if container.streams.audio:
+            a_s = container.streams.audio[0]
+            chunks, first = [], None
+            for f in container.decode(a_s):
+                if first is None and f.pts is not None:
+                    first = float(f.pts * f.time_base)
+                # FFmpeg's AAC decoder gives planar float: one row per channel
+                chunks.append(f.to_ndarray().reshape(-1, f.samples).mean(axis=0))
+            out["audio"] = np.concatenate(chunks).astype(np.float32) if chunks else None
+            out["sample_rate"] = a_s.codec_context.sample_rate
+            out["audio_start"] = first
+    out["duration"] = out["n_frames"] / out["fps"]
+    return out
