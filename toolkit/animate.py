@@ -1,0 +1,249 @@
+"""Text to talking-head video: the synthesis pipeline of SYSTEM.md section 2, end to end.
+
+    text -> TTS (audio + phones with durations)            toolkit.tts
+         -> targets, one phone per video frame             toolkit.targets
+         -> feature space of the WHOLE database            toolkit.features
+         -> lattice, costs and selection                   toolkit.selection
+         -> rendering into the background sequence         toolkit.render
+         -> MP4 with the speech muxed in                   toolkit.video
+         -> (optional) a PNG strip of labelled frames
+
+Nothing is held out: when animating new text every recorded sequence is a candidate source.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.errors import ConfigError, ToolkitError
+
+#: Frames shown in the PNG strip (spread evenly over the utterance).
+STRIP_FRAMES = 12
+
+
+def load_params(params):
+    """Cost parameters from None, a :class:`~toolkit.costs.CostParams`, a dict or a TOML file.
+
+    A TOML file may hold the parameters at its top level or in a ``[costs]`` table (what
+    ``toolkit train`` writes); keys that are not cost parameters are ignored only outside
+    that table.
+    """
+    from toolkit.costs import CostParams
+
+    if params is None:
+        return CostParams()
+    if isinstance(params, CostParams):
+        return params
+    if isinstance(params, dict):
+        return CostParams.from_dict(params)
+    import tomllib
+
+    path = Path(params)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such parameter file; train one with `toolkit train` "
+                          "or leave out --params for the published defaults")
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    table = doc.get("costs", None)
+    if table is None:
+        keys = set(CostParams.keys())
+        table = {k: v for k, v in doc.items() if k in keys}
+        if not table:
+            raise ConfigError(f"{path}: no cost parameters found (expected a [costs] table "
+                              f"or top-level keys among {', '.join(sorted(keys))})")
+    table = dict(table)
+    if table.get("max_candidates", None) == 0:
+        table["max_candidates"] = None
+    try:
+        return CostParams.from_dict(table)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def _open_db(db):
+    from toolkit.database import Database, load_database
+
+    if db is None:
+        from toolkit.builtin import builtin_database
+
+        return builtin_database()
+    if isinstance(db, Database):
+        return db
+    return load_database(db)
+
+
+def _phonetic_context(labels, k: int, n: int = 1) -> str:
+    """``P-n .. P0 .. Pn`` around frame ``k`` of a per-frame label list (silence outside)."""
+    out = []
+    for t in range(k - n, k + n + 1):
+        lab = labels[t] if 0 <= t < len(labels) else "SIL"
+        out.append(f"[{lab}]" if t == k else lab)
+    return " ".join(out)
+
+
+def write_strip(path, frames, labels, indices, db, n: int = STRIP_FRAMES,
+                scale: int | None = None) -> list:
+    """A PNG strip of frames, each labelled with its frame number and phonetic context.
+
+    Parameters
+    ----------
+    path : str or Path
+    frames : ndarray of shape (T, H, W, 3), uint8
+    labels : list of str, length T
+        Target phone of every frame.
+    indices : ndarray of shape (T,)
+        Selected sample of every frame (its sequence and frame number are shown too).
+    db : Database
+    n : int
+        Number of frames to show, spread evenly.
+
+    Returns
+    -------
+    list of int
+        The frame numbers shown.
+    """
+    import cv2
+
+    from toolkit._io import write_bytes_atomic
+
+    T = len(frames)
+    show = sorted(set(np.linspace(0, T - 1, min(n, T)).round().astype(int).tolist()))
+    H, W = frames.shape[1:3]
+    if scale is None:
+        scale = max(1, int(np.ceil(160 / W)))
+    tw, th = W * scale, H * scale
+    band = 46
+    sheet = np.full((th + band, len(show) * (tw + 4) + 4, 3), 255, np.uint8)
+    for j, k in enumerate(show):
+        x = 4 + j * (tw + 4)
+        sheet[:th, x:x + tw] = cv2.resize(frames[k], (tw, th), interpolation=cv2.INTER_NEAREST)
+        i = int(indices[k])
+        lines = [f"frame {k}", _phonetic_context(labels, k),
+                 f"os {int(db.os[i])} fn {int(db.fn[i])}"]
+        for r, text in enumerate(lines):
+            cv2.putText(sheet, text, (x + 2, th + 13 + 14 * r), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover - OpenCV always encodes PNG
+        raise ToolkitError(f"could not encode the strip for {path}")
+    write_bytes_atomic(path, png.tobytes())
+    return show
+
+
+def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "viterbi",
+            params=None, strip=None, progress=None, voice: str = "en-us",
+            rate: int | None = None, feature_params: dict | None = None,
+            selector_params: dict | None = None) -> dict:
+    """Turn ``text`` into an MP4 of the talking head saying it.
+
+    Parameters
+    ----------
+    text : str
+        What to say (long text is synthesised in chunks, with progress).
+    out : str or Path
+        MP4 file to write (atomically).
+    db : Database, str, Path or None
+        The mouth database; None uses the cached built-in speaker.
+    features : str
+        Feature-space plugin name (``toolkit plugins`` lists them).
+    selector : str
+        Selector plugin name.
+    params : CostParams, dict, str or Path, optional
+        Cost parameters, e.g. the TOML file ``toolkit train`` wrote; default: published values.
+    strip : str or Path, optional
+        Also write a PNG strip of labelled frames here.
+    progress : bool, optional
+        Progress bars on or off (default: on a terminal).
+    voice, rate : espeak-ng voice and words per minute.
+    feature_params, selector_params : dict, optional
+        Keyword arguments of the plugins.
+
+    Returns
+    -------
+    dict
+        ``out``, ``strip``, ``text``, ``frames``, ``fps``, ``duration`` (video seconds),
+        ``audio_duration``, ``phones`` (TTS labels), ``indices`` (selected sample per frame,
+        list), ``frame_phones`` (target label per frame), ``features``, ``selector``,
+        ``params``, ``video_codec``, ``seconds`` (time per stage) and
+        ``realtime_factor`` (video seconds per second of selection plus rendering).
+    """
+    from toolkit.features import fit_feature_space
+    from toolkit.registry import get_selector
+    from toolkit.render import iter_frames
+    from toolkit.selection import synthesise
+    from toolkit.targets import targets_from_phones
+    from toolkit.tts import synthesize
+    from toolkit.video import write_mp4
+
+    seconds = {}
+    t0 = time.perf_counter()
+    cost = load_params(params)
+    sel_cls = get_selector(selector)  # fail early on an unknown name, before any work
+    database = _open_db(db)
+    seconds["load"] = time.perf_counter() - t0
+
+    t = time.perf_counter()
+    speech = synthesize(text, voice=voice, rate=rate, progress=progress)
+    targets = targets_from_phones(speech.phones, speech.durations, database.fps,
+                                  database.inventory, source=f"tts: {speech.text[:40]!r}")
+    seconds["tts"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    space = fit_feature_space(database, features, feature_params, exclude_os=(),
+                              progress=progress)
+    seconds["features"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    path = synthesise(database, space.features, targets=targets,
+                      selector=sel_cls(**(selector_params or {})), params=cost, exclude_os=())
+    indices = np.asarray(path.indices, dtype=np.int64)
+    seconds["selection"] = time.perf_counter() - t
+
+    bar = None
+    if progress is not False:
+        from toolkit.progress import progress as make_bar
+
+        bar = make_bar(total=len(indices), desc="video", unit="frame",
+                       disable=None if progress is None else not progress)
+    t = time.perf_counter()
+    keep = [] if strip is not None else None
+
+    def frames():
+        for k, f in enumerate(iter_frames(database, indices)):
+            if keep is not None:
+                keep.append(f)
+            yield f
+
+    def tick(n):
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        info = write_mp4(out, frames(), database.fps, speech.audio, speech.sample_rate,
+                         progress=tick)
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds["render_and_encode"] = time.perf_counter() - t
+
+    shown = None
+    if strip is not None:
+        shown = write_strip(strip, np.stack(keep), targets.labels, indices, database)
+
+    work = seconds["selection"] + seconds["render_and_encode"]
+    return {
+        "out": str(out), "strip": str(strip) if strip is not None else None,
+        "strip_frames": shown, "text": speech.text, "frames": int(info["frames"]),
+        "fps": database.fps, "duration": info["duration"],
+        "audio_duration": speech.duration, "phones": list(speech.phones),
+        "frame_phones": targets.labels, "indices": indices.tolist(),
+        "features": features, "selector": selector, "params": cost.to_dict(),
+        "video_codec": info["video_codec"], "database": database.path,
+        "synthetic": database.synthetic, "seconds": seconds,
+        "realtime_factor": info["duration"] / work if work > 0 else float("inf"),
+    }

@@ -1,0 +1,53 @@
+"""`toolkit animate`: text to a talking-head video (MP4 with speech), optionally a PNG strip."""
+
+ORDER = 80
+
+
+def register(sub):
+    p = sub.add_parser("animate", help="text to a talking-head video (MP4 with the speech)",
+                       description="Speak a text with espeak-ng, select mouth samples for "
+                       "every video frame by unit selection over the whole database, render "
+                       "them into the database's background face and write an MP4 (H.264 + "
+                       "AAC). Without --db the built-in synthetic speaker is used (generated "
+                       "once and cached).")
+    p.add_argument("--text", required=True, help="what to say")
+    p.add_argument("--out", required=True, help="video file to write (.mp4)")
+    p.add_argument("--db", default=None,
+                   help="mouth database (.h5); default: the built-in speaker (cached)")
+    p.add_argument("--features", default="lle", help="feature space plugin (default lle)")
+    p.add_argument("--selector", default="viterbi", help="selector plugin (default viterbi)")
+    p.add_argument("--params", default=None,
+                   help="cost parameters (TOML, e.g. written by `toolkit train`); default: "
+                   "the published values")
+    p.add_argument("--strip", default=None,
+                   help="also write a PNG strip of frames labelled with frame number and "
+                   "phonetic context")
+    p.add_argument("--voice", default="en-us", help="espeak-ng voice (default en-us)")
+    p.add_argument("--rate", type=int, default=None, help="speaking rate, words per minute")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    import json
+
+    from toolkit.animate import animate
+
+    s = animate(args.text, args.out, db=args.db, features=args.features,
+                selector=args.selector, params=args.params, strip=args.strip,
+                voice=args.voice, rate=args.rate)
+    if args.json:
+        s = {k: v for k, v in s.items() if k not in ("indices", "frame_phones")}
+        print(json.dumps(s, indent=2))
+        return 0
+    kind = "built-in synthetic speaker" if s["synthetic"] else "recorded speaker"
+    sec = s["seconds"]
+    print(f"wrote {s['out']}: {s['frames']} frames at {s['fps']:g} fps "
+          f"({s['duration']:.2f} s, {s['video_codec']} + aac), {len(s['phones'])} phones, "
+          f"{kind} {s['database'] or ''}".rstrip())
+    print(f"features {s['features']}, selector {s['selector']}; selection "
+          f"{sec['selection']:.2f} s, rendering and encoding {sec['render_and_encode']:.2f} s "
+          f"({s['realtime_factor']:.1f}x real time)")
+    if s["strip"]:
+        print(f"wrote {s['strip']} (frames {', '.join(map(str, s['strip_frames']))})")
+    return 0
