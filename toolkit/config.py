@@ -67,6 +67,28 @@ DEFAULTS: dict = {
         "seed": 0,
         "jobs": 1,
     },
+    # `toolkit train`: the weight search of SYSTEM.md section 4
+    "train": {
+        # lip-sync objective: "geometry" (mean of mouth height and width RMSE, pixels) or
+        # "pixel" (pixel RMSE of the mouth images)
+        "objective": "geometry",
+        # also treat smoothness as an objective and choose the point on the Pareto front
+        "pareto": True,
+        # log grid of the ratio alpha_c / alpha_t
+        "ratio_min": 0.01,
+        "ratio_max": 100.0,
+        "grid_points": 13,
+        # derivative-free refinement around the best grid point (evaluations)
+        "refine_evals": 8,
+        # sequence folds of the training sequences for the cross-validated estimate
+        "folds": 5,
+        # training sequences re-synthesised per evaluation (0: all)
+        "max_targets": 40,
+        # further parameters to search after the ratio, from: beta1, beta2, p, n, w_form
+        "search": [],
+        # evaluations allowed for that further search
+        "budget": 0,
+    },
 }
 
 # Sections whose keys are free (plugin names -> their parameters).

@@ -1,0 +1,52 @@
+"""`toolkit train`: train the unit-selection weights on the speaker's recorded sequences."""
+
+ORDER = 55
+
+
+def register(sub):
+    p = sub.add_parser(
+        "train", help="train alpha_c/alpha_t (and optionally more) on held-out training sequences",
+        description="Re-synthesise training sequences from their alignments (own frames "
+        "excluded), compare with the recordings and search the cost parameters: a log grid of "
+        "alpha_c/alpha_t, a derivative-free refinement, an optional further search, a Pareto "
+        "front of lip sync and smoothness. Writes trained.toml, results.json and reports.")
+    p.add_argument("--features", default="lle", help="feature space (default: lle)")
+    p.add_argument("--selector", default="viterbi", help="selector (default: viterbi)")
+    p.add_argument("--config", help="TOML experiment config ([train] table and the rest)")
+    p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
+    p.add_argument("--out", help="output folder (default: reports/train-FEATURES-SELECTOR); "
+                   "an interrupted run in the same folder resumes")
+    p.add_argument("--jobs", type=int, help="parallel workers (default: from the config)")
+    p.add_argument("--seed", type=int, help="seed of the split, targets and folds")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from pathlib import Path
+
+    from toolkit._io import write_text_atomic
+    from toolkit.commands.compare import overrides_from_args
+    from toolkit.config import load_config
+    from toolkit.harness import write_results
+    from toolkit.train import run_train, trained_toml
+    from toolkit.train_report import render_train_report
+
+    ov = overrides_from_args(args)
+    ov.pop("features", None)
+    cfg = load_config(args.config, ov)
+    out = Path(args.out or f"reports/train-{args.features}-{args.selector}")
+    res = run_train(cfg, args.features, args.selector, out)
+    write_text_atomic(out / "trained.toml", trained_toml(res))
+    write_results(res, out)
+    paths = render_train_report(res, out)
+    comp = res["test"]["comparison"]["lip"]
+    print(f"\nchosen alpha_c/alpha_t = {res['chosen']['ratio']:.4g} "
+          f"(default {res['default_params']['alpha_c'] / res['default_params']['alpha_t']:.4g})")
+    print(f"held-out lip-sync error ({res['objective']}): trained {comp['trained']['mean']:.4g} "
+          f"vs default {comp['default']['mean']:.4g}, paired Wilcoxon p = {comp['p']:.3g} "
+          f"({'significant' if comp['significant'] else 'not significant'}, n = {comp['n']})")
+    sm = res["test"]["comparison"]["smooth"]
+    print(f"held-out smoothness: trained {sm['trained']['mean']:.4g} vs default "
+          f"{sm['default']['mean']:.4g}, p = {sm['p']:.3g}")
+    print(f"wrote {out / 'trained.toml'}, {out / 'results.json'}, {paths['html']}, {paths['md']}")
+    return 0

@@ -1,0 +1,163 @@
+"""Reports of a training run (``toolkit train``), rendered from its results file alone."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+from toolkit._io import write_bytes_atomic, write_text_atomic
+from toolkit.report import _fig_png, _fmt, _md_table
+
+
+def figures(res) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    figs = {}
+    ev = res["evaluations"]
+    r = np.array([e["ratio"] for e in ev])
+    lip = np.array([e["lip"] for e in ev])
+    sm = np.array([e["smooth"] if e["smooth"] is not None else np.nan for e in ev], float)
+    tags = np.array([e["tag"] for e in ev])
+    ratio_only = np.array([set(e["params"]) and all(
+        e["params"][k] == res["default_params"][k] for k in e["params"]
+        if k not in ("alpha_c", "alpha_t")) for e in ev])
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    sel = ratio_only
+    order = np.argsort(r[sel])
+    ax.plot(r[sel][order], lip[sel][order], "o-", color="#4c72b0", label=f"lip-sync error ({res['objective']})")
+    ax.set_xscale("log")
+    ax.set_xlabel("alpha_c / alpha_t")
+    ax.set_ylabel("lip-sync error", color="#4c72b0")
+    ax2 = ax.twinx()
+    ax2.plot(r[sel][order], sm[sel][order], "s--", color="#dd8452", label="smoothness (p95 change ratio)")
+    ax2.set_ylabel("smoothness (lower is smoother)", color="#dd8452")
+    ax.axvline(res["chosen"]["ratio"], color="black", ls=":", label="chosen")
+    d = res["default_params"]
+    ax.axvline(d["alpha_c"] / d["alpha_t"], color="grey", ls="--", lw=0.8, label="default")
+    ax.set_title("Objectives on the training sequences against the weight ratio", fontsize=10)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper center")
+    fig.tight_layout()
+    figs["objective"] = (_fig_png(fig), "Lip-sync error and smoothness of the training "
+                         "re-syntheses against alpha_c / alpha_t (grid and refinement points).")
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for t, m in (("grid", "o"), ("refine", "^"), ("search", "x")):
+        s = tags == t
+        if s.any():
+            ax.scatter(lip[s], sm[s], marker=m, s=30, label=f"{t} evaluations", alpha=0.7)
+    front = res["pareto_front"]
+    if front:
+        ax.plot(lip[front], sm[front], "k-", lw=1, label="Pareto front")
+    ax.scatter([res["chosen"]["lip"]], [res["chosen"]["smooth"]], s=180, facecolors="none",
+               edgecolors="red", linewidths=2, label="chosen operating point")
+    ax.set_xlabel(f"lip-sync error ({res['objective']}), lower is better")
+    ax.set_ylabel("smoothness (p95 frame change / recording's)")
+    ax.set_title("Pareto front on the training sequences", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    figs["pareto"] = (_fig_png(fig), "All evaluated parameter sets, the Pareto front and the "
+                      "chosen operating point (nearest the utopia point after normalisation).")
+
+    per = res["test"]["per_sequence"]
+    seqs = sorted(per["trained"])
+    if seqs:
+        a = np.array([per["trained"][s]["lip"] for s in seqs])
+        b = np.array([per["default"][s]["lip"] for s in seqs])
+        fig, ax = plt.subplots(figsize=(5, 4.5))
+        ax.scatter(b, a, color="#4c72b0")
+        lim = [min(a.min(), b.min()) * 0.95, max(a.max(), b.max()) * 1.05]
+        ax.plot(lim, lim, "k--", lw=0.8)
+        ax.set_xlabel("default parameters: lip-sync error")
+        ax.set_ylabel("trained parameters: lip-sync error")
+        ax.set_title("Held-out test sequences (below the diagonal: trained is better)", fontsize=9)
+        fig.tight_layout()
+        figs["heldout"] = (_fig_png(fig), "Per test sequence, the lip-sync error with trained "
+                           "against default parameters.")
+    return figs
+
+
+def _tables(res):
+    comp = res["test"]["comparison"]
+    rows = []
+    for m, c in comp.items():
+        rows.append([m, f"{_fmt(c['trained']['mean'])} [{_fmt(c['trained']['ci_low'])}, "
+                        f"{_fmt(c['trained']['ci_high'])}]",
+                     f"{_fmt(c['default']['mean'])} [{_fmt(c['default']['ci_low'])}, "
+                     f"{_fmt(c['default']['ci_high'])}]",
+                     c["n"], _fmt(c["p"]), "yes" if c["significant"] else "no"])
+    cv = [[c["fold"], _fmt(c["chosen_ratio"]), _fmt(c["trained_lip"]), _fmt(c["default_lip"]),
+           len(c["sequences"])] for c in res["cv"]]
+    params = [[k, _fmt(res["default_params"][k]), _fmt(res["trained_params"][k])]
+              for k in res["trained_params"]]
+    return rows, cv, params
+
+
+HEAD_TEST = ["metric", "trained mean [95% CI]", "default mean [95% CI]", "n", "p (Wilcoxon)",
+             "significant"]
+HEAD_CV = ["fold", "chosen ratio", "trained error", "default error", "sequences"]
+
+
+def _intro(res):
+    c = res["corpus"]
+    kind = "SYNTHETIC (built-in procedural speaker)" if c["synthetic"] else "recorded"
+    return [f"Corpus: `{c['path']}` ({kind}), {c['samples']} samples, {c['sequences']} sequences.",
+            f"Feature space `{res['features_name']}`, selector `{res['selector']}`, objective "
+            f"`{res['objective']}`{' + smoothness (Pareto)' if res['pareto'] else ''}.",
+            f"{len(res['split']['targets'])} training sequences re-synthesised per evaluation; "
+            f"{len(res['split']['test'])} test sequences held out of everything: "
+            f"{', '.join(res['split']['test'])}.",
+            f"Chosen alpha_c / alpha_t = {_fmt(res['chosen']['ratio'])} "
+            f"({res['chosen']['tag']} point), {len(res['evaluations'])} evaluations, "
+            f"{res['wall_seconds']:.0f} s."]
+
+
+def render_train_report(res: dict, out_dir) -> dict:
+    out = Path(out_dir)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    figs = figures(res)
+    for name, (png, _) in figs.items():
+        write_bytes_atomic(out / "figures" / f"train-{name}.png", png)
+    rows, cv, params = _tables(res)
+    md = ["# Training report", ""] + [f"- {x}" for x in _intro(res)] + [""]
+    md += ["## Held-out test sequences: trained against default parameters", "",
+           _md_table(HEAD_TEST, rows), ""]
+    md += ["## Parameters", "", _md_table(["parameter", "default", "trained"], params), ""]
+    md += ["## Cross-validation over sequence folds (grid ratios)", "", _md_table(HEAD_CV, cv), ""]
+    for name, (_, cap) in figs.items():
+        md += [f"![{cap}](figures/train-{name}.png)", "", cap, ""]
+    md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
+           "environment": res["environment"]}, indent=1), "```", ""]
+    write_text_atomic(out / "report.md", "\n".join(md))
+    e = html.escape
+
+    def table(h, rs):
+        return ("<table><tr>" + "".join(f"<th>{e(str(x))}</th>" for x in h) + "</tr>"
+                + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>" for r in rs)
+                + "</table>")
+    body = ["<h1>Training report</h1>",
+            "<ul>" + "".join(f"<li>{e(x).replace('`', '')}</li>" for x in _intro(res)) + "</ul>",
+            "<h2>Held-out test sequences: trained against default parameters</h2>",
+            table(HEAD_TEST, rows), "<h2>Parameters</h2>",
+            table(["parameter", "default", "trained"], params),
+            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", table(HEAD_CV, cv)]
+    for name, (png, cap) in figs.items():
+        body.append(f'<figure><img alt="{name}" src="data:image/png;base64,'
+                    f'{base64.b64encode(png).decode()}"><figcaption>{e(cap)}</figcaption></figure>')
+    body.append(f"<h2>Reproduction</h2><pre>{e(json.dumps({'config': res['config'], 'environment': res['environment']}, indent=1))}</pre>")
+    style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
+             "table{border-collapse:collapse;margin:1em 0;font-size:13px}td,th{border:1px solid #ccc;"
+             "padding:3px 7px}th{background:#f0f0f0}img{max-width:100%}pre{background:#f7f7f7;"
+             "padding:1em;font-size:12px;overflow:auto}")
+    write_text_atomic(out / "report.html", "<!DOCTYPE html><html><head><meta charset='utf-8'>"
+                      f"<title>toolkit training</title><style>{style}</style></head><body>"
+                      + "\n".join(body) + "</body></html>\n")
+    return {"html": out / "report.html", "md": out / "report.md"}
