@@ -87,7 +87,7 @@ def _phonetic_context(labels, k: int, n: int = 1) -> str:
 
 
 def write_strip(path, frames, labels, indices, db, n: int = STRIP_FRAMES,
-                scale: int | None = None) -> list:
+                scale: int | None = None, columns: int = 6) -> list:
     """A PNG strip of frames, each labelled with its frame number and phonetic context.
 
     Parameters
@@ -101,6 +101,10 @@ def write_strip(path, frames, labels, indices, db, n: int = STRIP_FRAMES,
     db : Database
     n : int
         Number of frames to show, spread evenly.
+    scale : int, optional
+        Pixel magnification (default: tiles at least 160 pixels wide).
+    columns : int
+        Tiles per row.
 
     Returns
     -------
@@ -117,16 +121,18 @@ def write_strip(path, frames, labels, indices, db, n: int = STRIP_FRAMES,
     if scale is None:
         scale = max(1, int(np.ceil(160 / W)))
     tw, th = W * scale, H * scale
-    band = 46
-    sheet = np.full((th + band, len(show) * (tw + 4) + 4, 3), 255, np.uint8)
+    band, cols = 46, min(len(show), columns)
+    rows = -(-len(show) // cols)
+    sheet = np.full((rows * (th + band), cols * (tw + 4) + 4, 3), 255, np.uint8)
     for j, k in enumerate(show):
-        x = 4 + j * (tw + 4)
-        sheet[:th, x:x + tw] = cv2.resize(frames[k], (tw, th), interpolation=cv2.INTER_NEAREST)
+        x, y = 4 + (j % cols) * (tw + 4), (j // cols) * (th + band)
+        sheet[y:y + th, x:x + tw] = cv2.resize(frames[k], (tw, th),
+                                               interpolation=cv2.INTER_NEAREST)
         i = int(indices[k])
         lines = [f"frame {k}", _phonetic_context(labels, k),
                  f"os {int(db.os[i])} fn {int(db.fn[i])}"]
         for r, text in enumerate(lines):
-            cv2.putText(sheet, text, (x + 2, th + 13 + 14 * r), cv2.FONT_HERSHEY_SIMPLEX,
+            cv2.putText(sheet, text, (x + 2, y + th + 13 + 14 * r), cv2.FONT_HERSHEY_SIMPLEX,
                         0.38, (0, 0, 0), 1, cv2.LINE_AA)
     ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
     if not ok:  # pragma: no cover - OpenCV always encodes PNG
