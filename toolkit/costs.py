@@ -1,0 +1,431 @@
+"""Unit-selection costs (SYSTEM.md section 3): the parameters, the phone distance matrix M,
+the target cost TC and the two parts of the concatenation cost, g (sequence continuity) and
+f (feature distance).
+
+Everything here is a plain function of arrays, so the lattice, the selectors' conformance
+checks and the brute-force reference all use the one definition in this module.
+
+Definitions, for a candidate ``u2`` at target frame ``i`` following ``u1`` at frame ``i-1``:
+
+* ``TC = sum_t v_t M(T_{i+t}, P_t) / sum_t v_t``, ``v_t = exp(-beta1 |t|)``, ``t = -n..n``,
+  where ``T_{i+t}`` is the target label ``t`` frames away (silence outside the utterance)
+  and ``P_t`` the label of the sample ``t`` frames away in the candidate's own recording
+  (silence outside it);
+* ``g(u1, u2)``, with ``m = fn(u2) - fn(u1)`` when both come from the same sequence:
+  ``0`` for ``m = 1`` (natural continuation; also ``m = -1`` when ``backward_natural``),
+  ``w_1`` for ``m = 0`` (image repeat) and for ``m = -1`` otherwise, ``w_|m|`` for
+  ``2 <= |m| < p``, and ``w_p`` for ``|m| >= p`` or different sequences;
+  ``w_m = 1 - exp(-beta2 m)`` (``w_form="bounded"``, the default) or ``exp(beta2 m)``
+  (``"exponential"``);
+* ``f(u1, u2) = ||q(u1) - q(u2)||_2``;
+* ``CC = g + f``; the objective of a path is ``alpha_t * sum TC + alpha_c * sum CC``.
+
+Both ``w_m`` forms increase with ``m``, so ``0 <= g <= w_p`` always: the lattice relies on it
+(it prices every pair at ``w_p`` and then lowers the few same-sequence neighbours).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.errors import ConfigError
+
+W_FORMS = ("bounded", "exponential")
+
+#: Valid range of every parameter, as shown in error messages.
+RANGES = {
+    "alpha_t": "a finite number >= 0",
+    "alpha_c": "a finite number >= 0",
+    "beta1": "a finite number >= 0",
+    "beta2": "a finite number > 0",
+    "p": "an integer >= 2",
+    "n": "an integer >= 0",
+    "w_form": "one of 'bounded', 'exponential'",
+    "backward_natural": "true or false",
+    "max_candidates": "an integer >= 1, or 0 / None for all same-phone samples",
+}
+
+
+def _bad(key, value) -> ConfigError:
+    return ConfigError(f"cost parameter {key}={value!r} is out of range: expected "
+                       f"{RANGES[key]}")
+
+
+@dataclass(frozen=True)
+class CostParams:
+    """All parameters of the unit-selection costs, with the published defaults.
+
+    Parameters
+    ----------
+    alpha_t, alpha_c : float
+        Weights of the target and the concatenation cost (trained per speaker; the best
+        path depends only on ``alpha_c / alpha_t``).
+    beta1 : float
+        Decay of the context weights ``v_t = exp(-beta1 |t|)``.
+    beta2 : float
+        Growth of the frame-skip penalty ``w_m``.
+    p : int
+        Frame distance from which a step counts as a jump (``w_p``).
+    n : int
+        Phonetic context half-width in frames (``t = -n..n``).
+    w_form : {"bounded", "exponential"}
+        ``w_m = 1 - exp(-beta2 m)`` or ``w_m = exp(beta2 m)`` (SYSTEM.md: the source's
+        formula is unreadable; bounded is the default).
+    backward_natural : bool
+        Whether a backward step ``fn(u2) = fn(u1) - 1`` costs 0 like a forward one
+        (default False: it costs ``w_1``).
+    max_candidates : int or None
+        Keep only the K candidates per target with the lowest target cost (None: all
+        same-phone samples). ``0`` is accepted as None, since TOML has no null.
+
+    Raises
+    ------
+    ConfigError
+        On construction, for a value out of range (naming the key, the value and the range).
+    """
+
+    alpha_t: float = 1.0
+    alpha_c: float = 1.0
+    beta1: float = 1.0
+    beta2: float = 1.0
+    p: int = 5
+    n: int = 10
+    w_form: str = "bounded"
+    backward_natural: bool = False
+    max_candidates: int | None = None
+
+    def __post_init__(self):
+        # frozen: normalise through object.__setattr__
+        for key in ("alpha_t", "alpha_c", "beta1", "beta2"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise _bad(key, v)
+            v = float(v)
+            if not math.isfinite(v) or v < 0 or (key == "beta2" and v == 0):
+                raise _bad(key, v)
+            object.__setattr__(self, key, v)
+        for key, low in (("p", 2), ("n", 0)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not _is_int(v) or int(v) < low:
+                raise _bad(key, v)
+            object.__setattr__(self, key, int(v))
+        if self.w_form not in W_FORMS:
+            raise _bad("w_form", self.w_form)
+        if not isinstance(self.backward_natural, (bool, np.bool_)):
+            raise _bad("backward_natural", self.backward_natural)
+        object.__setattr__(self, "backward_natural", bool(self.backward_natural))
+        k = self.max_candidates
+        if k is not None:
+            if isinstance(k, bool) or not _is_int(k) or int(k) < 0:
+                raise _bad("max_candidates", k)
+            object.__setattr__(self, "max_candidates", int(k) or None)
+        if self.w_form == "exponential" and self.beta2 * self.p > 700:
+            # exp(beta2 * p) would overflow float64
+            raise ConfigError(f"cost parameters beta2={self.beta2!r}, p={self.p!r} make "
+                              "w_p = exp(beta2 * p) overflow; keep beta2 * p <= 700")
+
+    @classmethod
+    def keys(cls) -> tuple:
+        """The parameter names, in declaration order."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "CostParams":
+        """Parameters from a mapping (e.g. the ``[costs]`` table of a TOML config).
+
+        Missing keys take the defaults; an unknown key raises :class:`ConfigError` listing the
+        valid keys.
+        """
+        d = dict(d or {})
+        _check_keys(d)
+        return cls(**d)
+
+    def replace(self, **kw) -> "CostParams":
+        """A copy with some parameters changed (validated like the constructor)."""
+        _check_keys(kw)
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        """The parameters as a plain dict (``max_candidates`` None stays None)."""
+        return dataclasses.asdict(self)
+
+    # --- derived quantities ---------------------------------------------------------------
+    def w(self, m) -> np.ndarray:
+        """The skip penalty ``w_m`` for frame distances ``m >= 1`` (array-like)."""
+        m = np.asarray(m, dtype=float)
+        if self.w_form == "bounded":
+            return 1.0 - np.exp(-self.beta2 * m)
+        return np.exp(self.beta2 * m)
+
+    @property
+    def w_jump(self) -> float:
+        """``w_p``: the cost of leaving a recording (the largest value ``g`` takes)."""
+        return float(self.w(self.p))
+
+    def context_weights(self) -> np.ndarray:
+        """Normalised context weights ``v_t / sum v``, shape ``(2n+1,)``, for t = -n..n."""
+        return context_weights(self.n, self.beta1)
+
+
+def _is_int(v) -> bool:
+    if isinstance(v, (int, np.integer)):
+        return True
+    return isinstance(v, float) and v.is_integer()
+
+
+def _check_keys(d: dict) -> None:
+    valid = CostParams.keys()
+    for k in d:
+        if k not in valid:
+            raise ConfigError(f"unknown cost parameter {k!r} (value {d[k]!r}); valid keys: "
+                              + ", ".join(valid))
+
+
+# ------------------------------------------------------------------------------------------
+# Target cost
+# ------------------------------------------------------------------------------------------
+def context_weights(n: int, beta1: float) -> np.ndarray:
+    """``v_t / sum_t v_t`` for ``t = -n..n``, ``v_t = exp(-beta1 |t|)``; shape ``(2n+1,)``."""
+    t = np.arange(-n, n + 1)
+    v = np.exp(-beta1 * np.abs(t))
+    return v / v.sum()
+
+
+def silence_index(inventory) -> int:
+    """Index of the silence label (``SIL``) in ``inventory``; 0 when it has none."""
+    inventory = tuple(inventory) if inventory is not None else ()
+    return inventory.index("SIL") if "SIL" in inventory else 0
+
+
+def sample_context(os, fn, phone, n: int, silence: int) -> np.ndarray:
+    """Phonetic context of every sample in its own recording.
+
+    Parameters
+    ----------
+    os, fn, phone : ndarray of shape (n_samples,), int
+    n : int
+        Context half-width.
+    silence : int
+        Label used for context positions outside the sample's recording.
+
+    Returns
+    -------
+    ndarray of shape (n_samples, 2n+1), int
+        ``ctx[s, n + t]`` is the label of the sample ``t`` places after ``s`` in the frame
+        order of ``s``'s sequence (``silence`` beyond its ends).
+    """
+    os = np.asarray(os)
+    phone = np.asarray(phone)
+    N = len(os)
+    order = np.lexsort((np.asarray(fn), os))
+    ctx = np.full((N, 2 * n + 1), silence, dtype=np.int32)
+    sorted_os = os[order]
+    sorted_ph = phone[order]
+    pos = np.arange(N)
+    for t in range(-n, n + 1):
+        nb = pos + t
+        ok = (nb >= 0) & (nb < N)
+        ok[ok] &= sorted_os[nb[ok]] == sorted_os[ok]
+        col = np.full(N, silence, dtype=np.int32)
+        col[ok] = sorted_ph[nb[ok]]
+        ctx[order, n + t] = col
+    return ctx
+
+
+def target_context(labels, n: int, silence: int) -> np.ndarray:
+    """The target context ``T_{i+t}``: shape ``(T, 2n+1)``, silence outside the utterance."""
+    labels = np.asarray(labels, dtype=np.int32)
+    padded = np.concatenate([np.full(n, silence, np.int32), labels,
+                             np.full(n, silence, np.int32)])
+    idx = np.arange(len(labels))[:, None] + np.arange(2 * n + 1)[None, :]
+    return padded[idx]
+
+
+def target_costs(M, target_ctx, cand_ctx, v) -> np.ndarray:
+    """Target costs of a set of candidates for a group of targets.
+
+    Parameters
+    ----------
+    M : ndarray of shape (n_phones, n_phones)
+    target_ctx : ndarray of shape (G, 2n+1), int
+        Context rows of G targets (see :func:`target_context`).
+    cand_ctx : ndarray of shape (L, 2n+1), int
+        Context rows of L candidates (see :func:`sample_context`).
+    v : ndarray of shape (2n+1,)
+        Normalised context weights (:func:`context_weights`).
+
+    Returns
+    -------
+    ndarray of shape (G, L)
+        ``TC[g, l] = sum_t v_t M[target_ctx[g, t], cand_ctx[l, t]]`` (alpha_t not applied).
+    """
+    target_ctx = np.asarray(target_ctx)
+    cand_ctx = np.asarray(cand_ctx)
+    out = np.zeros((target_ctx.shape[0], cand_ctx.shape[0]), dtype=float)
+    for t in range(len(v)):
+        # one gather per context offset: rows of M for the targets, columns for candidates
+        out += v[t] * M[target_ctx[:, t]][:, cand_ctx[:, t]]
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Concatenation cost
+# ------------------------------------------------------------------------------------------
+def g_cost(os1, fn1, os2, fn2, params: CostParams) -> np.ndarray:
+    """The continuity cost ``g(u1, u2)`` elementwise (arrays broadcast); float64.
+
+    ``u1`` is the sample at the earlier target frame, ``u2`` the one after it.
+    """
+    os1, fn1, os2, fn2 = (np.asarray(a) for a in (os1, fn1, os2, fn2))
+    m = fn2.astype(np.int64) - fn1.astype(np.int64)
+    return _g_of_delta(m, os1 == os2, params)
+
+
+def _g_of_delta(m, same, params: CostParams) -> np.ndarray:
+    am = np.abs(m)
+    g = np.where(am >= params.p, params.w_jump, params.w(np.maximum(am, 1)))
+    g = np.where(m == 1, 0.0, g)
+    g = np.where(m == -1, 0.0 if params.backward_natural else float(params.w(1)), g)
+    g = np.where(m == 0, float(params.w(1)), g)
+    return np.where(same, g, params.w_jump)
+
+
+def g_offsets(params: CostParams):
+    """The same-sequence frame offsets with ``g < w_p`` (or = for the largest skips).
+
+    Returns
+    -------
+    deltas : ndarray of shape (2p-1,), int
+        ``fn(u2) - fn(u1)`` from ``-(p-1)`` to ``p-1``.
+    g : ndarray of shape (2p-1,)
+        ``g`` for a same-sequence pair at that offset.
+    """
+    deltas = np.arange(-(params.p - 1), params.p)
+    return deltas, _g_of_delta(deltas, True, params)
+
+
+def f_cost(q1, q2) -> np.ndarray:
+    """``f = ||q1 - q2||_2`` along the last axis (arrays broadcast), from the differences."""
+    d = np.asarray(q1, dtype=float) - np.asarray(q2, dtype=float)
+    return np.sqrt(np.einsum("...i,...i->...", d, d))
+
+
+def pairwise_f(qa, qb, dtype=np.float64) -> np.ndarray:
+    """All-pairs feature distances by the matrix product ``|a|^2 + |b|^2 - 2 a.b``.
+
+    Parameters
+    ----------
+    qa : ndarray of shape (La, d)
+    qb : ndarray of shape (Lb, d)
+
+    Returns
+    -------
+    ndarray of shape (La, Lb)
+        Clipped at 0 before the square root (round-off can make tiny distances negative).
+    """
+    qa = np.asarray(qa, dtype=dtype)
+    qb = np.asarray(qb, dtype=dtype)
+    d2 = qa @ qb.T
+    d2 *= -2
+    d2 += np.einsum("ij,ij->i", qa, qa)[:, None]
+    d2 += np.einsum("ij,ij->i", qb, qb)[None, :]
+    np.maximum(d2, 0, out=d2)
+    return np.sqrt(d2, out=d2)
+
+
+# ------------------------------------------------------------------------------------------
+# Phone distance matrix
+# ------------------------------------------------------------------------------------------
+def phone_distance_matrix(features, phone, n_phones: int, inventory=None) -> np.ndarray:
+    """``M(a, b)``: Euclidean distance between the mean feature vectors of phones a and b.
+
+    Compute it on the candidate (training) samples only, never on held-out sequences.
+
+    Parameters
+    ----------
+    features : ndarray of shape (n_samples, d)
+        Scaled feature vectors.
+    phone : ndarray of shape (n_samples,), int
+        Phone label indices in ``0 .. n_phones-1``.
+    n_phones : int
+    inventory : sequence of str, optional
+        Phone names, used to impute phones without samples (below).
+
+    Returns
+    -------
+    ndarray of shape (n_phones, n_phones), float64
+        Symmetric, zero on the diagonal.
+
+    Notes
+    -----
+    A phone without samples takes as its mean the average of the means of the sampled
+    phones of its viseme class (:data:`toolkit.phones.VISEMES`), so that it still has a
+    meaningful nearest phone; when its class has no sampled phone (or no ``inventory`` is
+    given), its row and column hold the largest distance of the matrix (0 on the diagonal).
+    """
+    features = np.asarray(features, dtype=float)
+    phone = np.asarray(phone)
+    if features.ndim != 2 or len(features) != len(phone):
+        raise ValueError(f"features must be (n_samples, d) matching phone ({len(phone)}), "
+                         f"got {features.shape}")
+    d = features.shape[1]
+    counts = np.bincount(phone, minlength=n_phones)[:n_phones].astype(float)
+    sums = np.zeros((n_phones, d))
+    np.add.at(sums, phone, features)
+    have = counts > 0
+    means = np.zeros((n_phones, d))
+    means[have] = sums[have] / counts[have, None]
+    known = have.copy()
+    if inventory is not None and not have.all():
+        from toolkit.phones import viseme_of
+
+        vis = [viseme_of(p) for p in inventory][:n_phones]
+        for a in np.flatnonzero(~have):
+            mates = [b for b in np.flatnonzero(have) if vis[b] == vis[a] and vis[a] != "other"]
+            if mates:
+                means[a] = means[mates].mean(axis=0)
+                known[a] = True
+    diff = means[:, None, :] - means[None, :, :]
+    M = np.sqrt((diff * diff).sum(-1))
+    if not known.all():
+        fill = M[np.ix_(known, known)].max() if known.any() else 1.0
+        M[~known, :] = fill
+        M[:, ~known] = fill
+    np.fill_diagonal(M, 0.0)
+    return M
+
+
+def nearest_phone(M, phone: int, available, inventory=None) -> int:
+    """The available phone nearest to ``phone`` by ``M`` (ties: same viseme class, then index).
+
+    Parameters
+    ----------
+    M : ndarray of shape (n_phones, n_phones)
+    phone : int
+    available : ndarray of bool, shape (n_phones,)
+        Phones that have candidates.
+    """
+    avail = np.flatnonzero(available)
+    if avail.size == 0:
+        raise ValueError("no phone has samples")
+    if inventory is not None:
+        from toolkit.phones import viseme_of
+
+        v = viseme_of(inventory[phone])
+        other = np.array([viseme_of(inventory[b]) != v for b in avail])
+    else:
+        other = np.zeros(len(avail), bool)
+    order = np.lexsort((avail, other, M[phone, avail]))
+    return int(avail[order[0]])
+
+
+def warn_fallback(missing: str, used: str, why: str = "") -> None:
+    """Warn that targets of phone ``missing`` use the candidates of ``used``."""
+    warnings.warn(f"phone {missing!r} has no samples in the candidate database{why}; its "
+                  f"targets use the candidates of {used!r}, the nearest phone by the distance "
+                  "matrix M", UserWarning, stacklevel=3)

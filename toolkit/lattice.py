@@ -1,0 +1,528 @@
+"""The selection lattice: candidates per target frame, their target costs, and the
+concatenation costs between the candidates of consecutive frames, computed on demand.
+
+A selector sees only this object; it never computes a cost itself, so every selector
+optimises exactly the same objective (DESIGN.md, Contracts). Candidates are addressed by
+*position*: ``lattice.candidates(i)[k]`` is the sample index of candidate ``k`` of step ``i``.
+
+Speed (DESIGN.md, Performance). ``CC = g + f`` for all pairs of two candidate sets is
+computed as ``w_p + f`` with ``f`` from one matrix product of augmented feature vectors
+(``[q, |q|^2, 1] . [-2q, 1, |q|^2] = |q_a - q_b|^2``), and then lowered for the few
+same-sequence neighbours (frame offsets ``-(p-1) .. p-1``), found through a per-sample
+neighbour table rather than a loop over pairs; their ``f`` is taken from the feature
+differences, exactly. This is correct because ``0 <= g <= w_p``. Consecutive targets with the
+same phone share one candidate set (without ``max_candidates``), and the all-pairs ``f`` matrix
+of a pair of sets used by several steps is kept until its last use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit import costs as _costs
+from toolkit.costs import CostParams
+from toolkit.errors import DatabaseError
+
+#: Elements of one block of the all-pairs computation (fits a core's L2 cache in float32).
+BLOCK_ELEMENTS = 1 << 16
+#: Default memory budget for cached all-pairs f matrices, in bytes.
+CACHE_BYTES = 256 << 20
+
+
+class Lattice:
+    """Candidates, target costs and concatenation costs of one utterance.
+
+    Build it with :func:`build_lattice` or :meth:`Lattice.from_database`.
+
+    Attributes
+    ----------
+    params : CostParams
+    targets : Targets
+    inventory : tuple of str
+    M : ndarray of shape (n_phones, n_phones)
+        The phone distance matrix used for the target costs.
+    source_phone : ndarray of shape (T,), int
+        The phone whose samples are the candidates of each step (the target phone, or its
+        fallback when the database has no sample of it).
+    os, fn, phone : ndarray of shape (n_samples,), int
+        The database's per-sample arrays (all samples, held-out ones included).
+    features : ndarray of shape (n_samples, d)
+        Feature vectors as given (exact path costs are computed from these in float64).
+    dtype : numpy dtype
+        Precision of the all-pairs computations (float32 by default).
+    """
+
+    def __init__(self, *, features, os, fn, phone, targets, params, inventory, M,
+                 source_phone, set_of_step, sets, tcs, dtype=np.float32,
+                 cache_bytes=CACHE_BYTES):
+        self.features = features
+        self.os, self.fn, self.phone = os, fn, phone
+        self.targets = targets
+        self.params = params
+        self.inventory = tuple(inventory)
+        self.M = M
+        self.source_phone = source_phone
+        self.dtype = np.dtype(dtype)
+        self._set_of_step = np.asarray(set_of_step, dtype=np.int64)
+        self._sets = sets
+        self._tcs = tcs
+        self._wtcs = [None] * len(tcs)
+        self.cache_bytes = int(cache_bytes)
+
+        a_c = params.alpha_c
+        # centre the features: distances are unchanged and the matrix-product form loses
+        # less precision to cancellation
+        q = np.asarray(features, dtype=np.float64)
+        q = q - q.mean(axis=0) if len(q) else q
+        sq = np.einsum("ij,ij->i", q, q)
+        ones = np.ones((len(q), 1))
+        self._U = np.ascontiguousarray(np.hstack([q, sq[:, None], ones]), dtype=self.dtype)
+        v0 = np.hstack([-2 * q, ones, sq[:, None]])
+        self._V0 = np.ascontiguousarray(v0, dtype=self.dtype)
+        # alpha_c^2 folded in: sqrt(alpha_c^2 d^2) = alpha_c f with no extra pass
+        self._Vc = np.ascontiguousarray(v0 * a_c * a_c, dtype=self.dtype)
+
+        self._deltas, g_col = _costs.g_offsets(params)
+        self._g_col = g_col
+        self._nbr = _neighbour_table(os, fn, self._deltas)
+        self._sparse_cache: dict = {}
+        self._dense_cache: dict = {}
+        self._dense_bytes = 0
+        pairs = list(zip(self._set_of_step[:-1].tolist(), self._set_of_step[1:].tolist()))
+        self._uses: dict = {}
+        for pr in pairs:
+            self._uses[pr] = self._uses.get(pr, 0) + 1
+
+    # --- construction -----------------------------------------------------------------
+    @classmethod
+    def from_database(cls, db, features, targets, params=None, exclude_os=(), **kw) -> "Lattice":
+        """The lattice of ``targets`` over the samples of ``db`` (a :class:`Database`).
+
+        Parameters
+        ----------
+        db : Database
+        features : ndarray of shape (len(db), d)
+            Scaled feature vectors of every sample of ``db``.
+        targets : Targets
+            Sampled at ``db.fps``; remapped to ``db.inventory`` by label.
+        params : CostParams or dict, optional
+        exclude_os : iterable of int
+            Sequences whose samples are never candidates.
+        """
+        if abs(float(targets.fps) - float(db.fps)) > 1e-9:
+            raise DatabaseError(f"targets were sampled at {targets.fps:g} fps but "
+                                f"{db.path or 'the database'} is at {db.fps:g} fps; sample "
+                                "them at the database's frame rate")
+        return build_lattice(features, db.os, db.fn, db.phone, targets.remap(db.inventory),
+                             params, exclude_os=exclude_os, inventory=db.inventory, **kw)
+
+    # --- what a selector reads --------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        """Number of target frames T."""
+        return len(self._set_of_step)
+
+    def __len__(self) -> int:
+        return self.n_steps
+
+    def candidates(self, i: int) -> np.ndarray:
+        """Sample indices of the candidates of step ``i``, shape ``(L_i,)`` (never empty)."""
+        return self._sets[self._set_of_step[i]]
+
+    def n_candidates(self, i: int) -> int:
+        return len(self.candidates(i))
+
+    def candidate_set_id(self, i: int) -> int:
+        """Steps with the same id share one candidate array (the same object)."""
+        return int(self._set_of_step[i])
+
+    def target_costs(self, i: int, weighted: bool = False) -> np.ndarray:
+        """Target costs of the candidates of step ``i``, shape ``(L_i,)``.
+
+        Raw ``TC`` (float64) by default; ``weighted=True`` gives ``alpha_t * TC`` in the
+        lattice's dtype, the term the objective adds.
+        """
+        if not weighted:
+            return self._tcs[i]
+        w = self._wtcs[i]
+        if w is None:
+            w = self._wtcs[i] = (self.params.alpha_t * self._tcs[i]).astype(self.dtype)
+        return w
+
+    def concat_costs(self, i: int, prev=None, *, parts: bool = False):
+        """Concatenation costs from the candidates of step ``i-1`` to those of step ``i``.
+
+        Parameters
+        ----------
+        i : int
+            Step, ``1 <= i < n_steps``.
+        prev : ndarray of shape (K,), int, optional
+            Positions (into ``candidates(i-1)``, distinct) of the previous candidates to
+            include; default all.
+        parts : bool
+            Also return the raw ``g`` and ``f``.
+
+        Returns
+        -------
+        cc : ndarray of shape (K or L_{i-1}, L_i)
+            ``alpha_c * (g + f)``.
+        g, f : ndarray of the same shape
+            Only with ``parts=True``.
+        """
+        self._check_step(i)
+        A = self.candidates(i - 1)
+        B = self.candidates(i)
+        rows = A if prev is None else A[np.asarray(prev, dtype=np.int64)]
+        f = self._V0[rows] @ self._U[B].T
+        np.maximum(f, 0, out=f)
+        np.sqrt(f, out=f)
+        g = np.full(f.shape, self.params.w_jump, dtype=self.dtype)
+        P, g_s, f_s, _ = self._sparse(i)
+        if prev is None:
+            r = P
+        else:
+            inv = np.full(len(A) + 1, -1, dtype=np.int64)
+            inv[np.asarray(prev, dtype=np.int64)] = np.arange(len(rows))
+            r = np.where(P >= 0, inv[P], -1)
+        jj, cc_ = np.nonzero(r >= 0)
+        rr = r[jj, cc_]
+        g[rr, jj] = g_s[jj, cc_]
+        f[rr, jj] = f_s[jj, cc_]
+        cc = g + f
+        cc *= self.params.alpha_c
+        return (cc, g, f) if parts else cc
+
+    def best_transitions(self, i: int, acc, prev=None):
+        """For every candidate of step ``i``, the best predecessor: a min-plus product.
+
+        ``best[j] = min_k acc[k] + alpha_c * CC(k, j)`` over the previous candidates ``k``
+        (all, or the positions ``prev``), without materialising more than a cache-sized
+        block of the cost matrix (or reusing a cached one).
+
+        Parameters
+        ----------
+        i : int
+            Step, ``1 <= i < n_steps``.
+        acc : ndarray of shape (L_{i-1},) or (len(prev),)
+            Accumulated cost of each previous candidate (finite).
+        prev : ndarray of shape (K,), int, optional
+            Positions into ``candidates(i-1)`` that ``acc`` refers to.
+
+        Returns
+        -------
+        best : ndarray of shape (L_i,), float64
+        arg : ndarray of shape (L_i,), int64
+            Position of the best predecessor in ``candidates(i-1)`` (not in ``prev``).
+        """
+        self._check_step(i)
+        A = self.candidates(i - 1)
+        B = self.candidates(i)
+        acc = np.asarray(acc, dtype=np.float64)
+        prev_pos = None if prev is None else np.asarray(prev, dtype=np.int64)
+        n_prev = len(A) if prev_pos is None else len(prev_pos)
+        if acc.shape != (n_prev,):
+            raise ValueError(f"acc must have shape ({n_prev},), got {acc.shape}")
+        # work relative to the smallest accumulated cost, so float32 keeps its precision
+        off = float(acc.min())
+        acc_rel = (acc - off).astype(self.dtype)
+        Lb = len(B)
+        best = np.empty(Lb, dtype=self.dtype)
+        arg = np.empty(Lb, dtype=np.int64)
+        step = max(1, BLOCK_ELEMENTS // max(n_prev, 1))
+        F = self._dense(i) if prev_pos is None else None
+        if F is None:
+            Va = self._Vc[A if prev_pos is None else A[prev_pos]].T.copy()
+            Ub = self._U[B]
+        for s in range(0, Lb, step):
+            e = min(s + step, Lb)
+            if F is not None:
+                S = F[s:e] + acc_rel
+            else:
+                S = Ub[s:e] @ Va
+                np.maximum(S, 0, out=S)
+                np.sqrt(S, out=S)
+                S += acc_rel
+            a = S.argmin(axis=1)
+            arg[s:e] = a
+            best[s:e] = S[np.arange(e - s), a]
+        best = best.astype(np.float64) + self.params.alpha_c * self.params.w_jump
+        if prev_pos is not None:
+            arg = prev_pos[arg]
+        # the few same-sequence neighbours cost less than the w_p assumed above
+        P, _, _, cc_s = self._sparse(i)
+        if prev_pos is None:
+            acc_full = acc - off
+        else:
+            acc_full = np.full(len(A), np.inf)
+            acc_full[prev_pos] = acc - off
+        vals = np.where(P >= 0, acc_full[np.maximum(P, 0)] + cc_s, np.inf)
+        c = vals.argmin(axis=1)
+        sbest = vals[np.arange(Lb), c]
+        better = sbest < best
+        best = np.where(better, sbest, best) + off
+        arg = np.where(better, P[np.arange(Lb), c], arg)
+        self._release(i)
+        return best, arg
+
+    # --- costs of a given path ------------------------------------------------------------
+    def path_costs(self, positions) -> dict:
+        """The cost breakdown of a path given as one candidate position per step.
+
+        Exact, in float64 from the feature differences: the one definition every selector's
+        :class:`~toolkit.selection.Path` and the brute-force reference report.
+
+        Returns
+        -------
+        dict with ``indices`` (T,) sample indices, ``tc``, ``g``, ``f``, ``cc`` (T,) raw
+        per-step values (``g[0] = f[0] = cc[0] = 0``) and ``total``
+        (``alpha_t * sum tc + alpha_c * sum cc``).
+        """
+        pos = np.asarray(positions, dtype=np.int64).reshape(-1)
+        T = self.n_steps
+        if len(pos) != T:
+            raise ValueError(f"a path needs one position per step ({T}), got {len(pos)}")
+        for i in range(T):
+            if not 0 <= pos[i] < self.n_candidates(i):
+                raise ValueError(f"position {pos[i]} at step {i} is outside its "
+                                 f"{self.n_candidates(i)} candidates")
+        idx = np.array([self.candidates(i)[pos[i]] for i in range(T)], dtype=np.int64)
+        tc = np.array([self._tcs[i][pos[i]] for i in range(T)], dtype=np.float64)
+        g = np.zeros(T)
+        f = np.zeros(T)
+        if T > 1:
+            a, b = idx[:-1], idx[1:]
+            g[1:] = _costs.g_cost(self.os[a], self.fn[a], self.os[b], self.fn[b], self.params)
+            X = np.asarray(self.features)
+            f[1:] = _costs.f_cost(X[a], X[b])
+        cc = g + f
+        total = self.params.alpha_t * tc.sum() + self.params.alpha_c * cc.sum()
+        return {"indices": idx, "tc": tc, "g": g, "f": f, "cc": cc, "total": float(total)}
+
+    def positions_of(self, indices) -> np.ndarray:
+        """Candidate positions of a path given as sample indices (error if not candidates)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if len(idx) != self.n_steps:
+            raise ValueError(f"a path needs one sample per step ({self.n_steps}), got {len(idx)}")
+        out = np.empty(len(idx), dtype=np.int64)
+        for i, s in enumerate(idx):
+            c = self.candidates(i)
+            k = np.searchsorted(c, s)
+            if k >= len(c) or c[k] != s:
+                raise ValueError(f"sample {s} is not a candidate of step {i}")
+            out[i] = k
+        return out
+
+    # --- internals --------------------------------------------------------------------
+    def _check_step(self, i):
+        if not 1 <= i < self.n_steps:
+            raise IndexError(f"concatenation costs need a step 1 <= i < {self.n_steps}, got {i}")
+
+    def _pair(self, i):
+        return (int(self._set_of_step[i - 1]), int(self._set_of_step[i]))
+
+    def _sparse(self, i):
+        """Same-sequence neighbours of step i's candidates among step i-1's.
+
+        Returns ``P`` (L_i, 2p-1) positions in candidates(i-1) (-1: none), their raw g and
+        f, and the weighted ``alpha_c * (g + f)`` (inf where there is no neighbour).
+        """
+        key = self._pair(i)
+        hit = self._sparse_cache.get(key)
+        if hit is not None:
+            return hit
+        A = self.candidates(i - 1)
+        B = self.candidates(i)
+        N = len(self.os)
+        posA = np.full(N + 1, -1, dtype=np.int64)
+        posA[A] = np.arange(len(A))
+        P = posA[self._nbr[B]]
+        jj, cc_ = np.nonzero(P >= 0)
+        g = np.zeros(P.shape, dtype=self.dtype)
+        f = np.zeros(P.shape, dtype=self.dtype)
+        g[jj, cc_] = self._g_col[cc_]
+        X = np.asarray(self.features)
+        f[jj, cc_] = _costs.f_cost(X[B[jj]], X[A[P[jj, cc_]]])
+        w = np.full(P.shape, np.inf)
+        w[jj, cc_] = self.params.alpha_c * (self._g_col[cc_] + f[jj, cc_].astype(np.float64))
+        out = (P, g, f, w)
+        self._sparse_cache[key] = out
+        return out
+
+    def _dense(self, i):
+        """The cached ``alpha_c * f`` matrix (L_i, L_{i-1}) of a set pair used again later."""
+        key = self._pair(i)
+        F = self._dense_cache.get(key)
+        if F is not None:
+            return F
+        if self._uses.get(key, 0) < 2:
+            return None
+        A = self.candidates(i - 1)
+        B = self.candidates(i)
+        nbytes = len(A) * len(B) * self.dtype.itemsize
+        if self._dense_bytes + nbytes > self.cache_bytes:
+            return None
+        F = self._U[B] @ self._Vc[A].T
+        np.maximum(F, 0, out=F)
+        np.sqrt(F, out=F)
+        self._dense_cache[key] = F
+        self._dense_bytes += nbytes
+        return F
+
+    def _release(self, i):
+        # drop a cached matrix after its last use (each step is relaxed once per search)
+        key = self._pair(i)
+        if key in self._uses:
+            self._uses[key] -= 1
+            if self._uses[key] <= 0:
+                F = self._dense_cache.pop(key, None)
+                if F is not None:
+                    self._dense_bytes -= F.nbytes
+                self._uses[key] = _count_pairs(self._set_of_step, key)  # a new search may follow
+
+    def clear_cache(self) -> None:
+        """Free the cached cost matrices."""
+        self._dense_cache.clear()
+        self._sparse_cache.clear()
+        self._dense_bytes = 0
+
+
+def _count_pairs(set_of_step, key) -> int:
+    s = set_of_step
+    return int(np.count_nonzero((s[:-1] == key[0]) & (s[1:] == key[1])))
+
+
+def _neighbour_table(os, fn, deltas) -> np.ndarray:
+    """``nbr[j, c]``: the sample of sequence ``os[j]`` with frame ``fn[j] - deltas[c]``.
+
+    Returns an int64 array of shape (n_samples, len(deltas)); ``n_samples`` where there is
+    no such sample (an index one past the end, so it can address a padded lookup table).
+    """
+    os = np.asarray(os, dtype=np.int64)
+    fn = np.asarray(fn, dtype=np.int64)
+    N = len(os)
+    if N == 0:
+        return np.zeros((0, len(deltas)), dtype=np.int64)
+    span = int(fn.max() - fn.min()) + 2 * int(np.max(np.abs(deltas))) + 2
+    key = os * span + (fn - fn.min())
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    want = key[:, None] - np.asarray(deltas)[None, :]
+    k = np.searchsorted(skey, want)
+    k = np.minimum(k, N - 1)
+    found = skey[k] == want
+    return np.where(found, order[k], N)
+
+
+def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(),
+                  inventory=None, M=None, dtype=np.float32, cache_bytes=CACHE_BYTES) -> Lattice:
+    """Candidates and target costs for every target frame.
+
+    Parameters
+    ----------
+    features : ndarray of shape (n_samples, d)
+        Scaled feature vectors of every sample.
+    os, fn, phone : ndarray of shape (n_samples,), int
+        Sequence number, frame number and phone label index of every sample.
+    targets : Targets
+        Indices into ``inventory``.
+    params : CostParams or dict, optional
+        Default: the published parameters.
+    exclude_os : iterable of int
+        Held-out sequences: never candidates, and not used for M.
+    inventory : tuple of str, optional
+        Phone names (default ``targets.inventory``); used for silence and messages.
+    M : ndarray of shape (n_phones, n_phones), optional
+        Phone distance matrix; default :func:`toolkit.costs.phone_distance_matrix` over
+        the candidate samples.
+    dtype : numpy dtype
+        Precision of the all-pairs concatenation costs (float32: half the memory traffic).
+    cache_bytes : int
+        Budget for all-pairs matrices kept for reuse.
+
+    Returns
+    -------
+    Lattice
+
+    Notes
+    -----
+    Candidates of a target are the non-held-out samples with its phone label. A phone with
+    no such sample uses the candidates of the nearest phone by ``M`` (with a warning naming
+    both). With ``params.max_candidates = K`` each target keeps the K candidates with the
+    lowest target cost. Candidate arrays are sorted by sample index.
+    """
+    if params is None:
+        params = CostParams()
+    elif isinstance(params, dict):
+        params = CostParams.from_dict(params)
+    features = np.asarray(features)
+    os = np.asarray(os, dtype=np.int64)
+    fn = np.asarray(fn, dtype=np.int64)
+    phone = np.asarray(phone, dtype=np.int64)
+    N = len(os)
+    if features.ndim != 2 or len(features) != N or len(fn) != N or len(phone) != N:
+        raise ValueError(f"features must be (n_samples, d) and os, fn, phone (n_samples,); got "
+                         f"features {features.shape}, os {os.shape}, fn {fn.shape}, "
+                         f"phone {phone.shape}")
+    if not np.isfinite(features).all():
+        raise ValueError("features contain NaN or infinite values")
+    inventory = tuple(inventory) if inventory is not None else tuple(targets.inventory)
+    if tuple(targets.inventory) != inventory:
+        targets = targets.remap(inventory)
+    n_phones = len(inventory)
+    if N and (phone.min() < 0 or phone.max() >= n_phones):
+        raise ValueError(f"phone indices must lie in 0..{n_phones - 1}")
+    exclude = np.asarray(sorted({int(o) for o in (exclude_os or ())}), dtype=np.int64)
+    avail = ~np.isin(os, exclude) if exclude.size else np.ones(N, bool)
+    if not avail.any():
+        raise DatabaseError(f"no candidate samples: the database has {N} samples and all of "
+                            f"them belong to held-out sequences {exclude.tolist()}")
+    if M is None:
+        M = _costs.phone_distance_matrix(features[avail], phone[avail], n_phones, inventory)
+    else:
+        M = np.asarray(M, dtype=float)
+        if M.shape != (n_phones, n_phones):
+            raise ValueError(f"M must have shape ({n_phones}, {n_phones}), got {M.shape}")
+
+    silence = _costs.silence_index(inventory)
+    sctx = _costs.sample_context(os, fn, phone, params.n, silence)
+    tctx = targets.context(params.n)
+    v = params.context_weights()
+
+    cand_idx = np.flatnonzero(avail)
+    order = np.argsort(phone[cand_idx], kind="stable")
+    by_phone = np.split(cand_idx[order],
+                        np.cumsum(np.bincount(phone[cand_idx], minlength=n_phones))[:-1])
+    has = np.array([len(c) > 0 for c in by_phone])
+    src = np.arange(n_phones)
+    held = f" (held out: sequences {exclude.tolist()})" if exclude.size else ""
+    for a in np.unique(targets.phone):
+        if not has[a]:
+            src[a] = _costs.nearest_phone(M, int(a), has, inventory)
+            _costs.warn_fallback(inventory[a], inventory[src[a]], held)
+    source_phone = src[targets.phone]
+
+    T = len(targets)
+    K = params.max_candidates
+    sets: list = []
+    set_of_step = np.empty(T, dtype=np.int64)
+    tcs: list = [None] * T
+    for b in np.unique(source_phone):
+        steps = np.flatnonzero(source_phone == b)
+        C = by_phone[b]
+        TC = _costs.target_costs(M, tctx[steps], sctx[C], v)
+        if K is None or K >= len(C):
+            set_of_step[steps] = len(sets)
+            sets.append(C)
+            for r, i in enumerate(steps):
+                tcs[i] = TC[r]
+        else:
+            for r, i in enumerate(steps):
+                keep = np.argpartition(TC[r], K - 1)[:K]
+                keep.sort()  # sample-index order, like the full lists
+                set_of_step[i] = len(sets)
+                sets.append(C[keep])
+                tcs[i] = TC[r, keep]
+    return Lattice(features=features, os=os, fn=fn, phone=phone, targets=targets,
+                   params=params, inventory=inventory, M=M, source_phone=source_phone,
+                   set_of_step=set_of_step, sets=sets, tcs=tcs, dtype=dtype,
+                   cache_bytes=cache_bytes)

@@ -1,0 +1,249 @@
+"""Unit selection: the Selector plugin contract, the Path it returns, and ``synthesise``,
+which turns a recorded sequence (held out) or arbitrary targets into a selected path.
+
+A selector receives a :class:`~toolkit.lattice.Lattice` and returns one candidate per target
+frame. It never computes costs itself: the lattice does, and :meth:`Path.from_positions`
+prices the chosen path with the lattice's one exact definition, so paths of different
+selectors (and of the brute-force reference in :mod:`toolkit.testing.selectors`) compare
+fairly.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Path:
+    """A selected path and where its cost goes.
+
+    Attributes
+    ----------
+    indices : ndarray of shape (T,), int
+        Selected sample index per target frame.
+    tc, g, f, cc : ndarray of shape (T,)
+        Raw per-step target cost, continuity cost, feature distance and ``cc = g + f``
+        (``g[0] = f[0] = cc[0] = 0``: the first frame has no predecessor).
+    total : float
+        The objective ``alpha_t * sum(tc) + alpha_c * sum(cc)``.
+    selector : str
+        Name of the selector that chose it.
+    seconds : float
+        Wall-clock time of the selection (lattice construction excluded).
+    positions : ndarray of shape (T,), int
+        Candidate position per step (``lattice.candidates(i)[positions[i]] == indices[i]``).
+    os, fn : ndarray of shape (T,), int
+        Sequence and frame number of each selected sample.
+    alpha_t, alpha_c : float
+        The weights the total was computed with.
+    """
+
+    indices: np.ndarray
+    tc: np.ndarray
+    g: np.ndarray
+    f: np.ndarray
+    cc: np.ndarray
+    total: float
+    selector: str = ""
+    seconds: float = 0.0
+    positions: np.ndarray | None = None
+    os: np.ndarray | None = None
+    fn: np.ndarray | None = None
+    alpha_t: float = 1.0
+    alpha_c: float = 1.0
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    @classmethod
+    def from_positions(cls, lattice, positions, selector: str = "", seconds: float = 0.0,
+                       **info) -> "Path":
+        """Price a path given as candidate positions with the lattice's cost definition."""
+        c = lattice.path_costs(positions)
+        idx = c["indices"]
+        return cls(indices=idx, tc=c["tc"], g=c["g"], f=c["f"], cc=c["cc"],
+                   total=c["total"], selector=selector, seconds=float(seconds),
+                   positions=np.asarray(positions, dtype=np.int64),
+                   os=np.asarray(lattice.os)[idx], fn=np.asarray(lattice.fn)[idx],
+                   alpha_t=lattice.params.alpha_t, alpha_c=lattice.params.alpha_c, info=info)
+
+    @property
+    def target_cost(self) -> float:
+        """``sum(tc)``, unweighted."""
+        return float(self.tc.sum())
+
+    @property
+    def concat_cost(self) -> float:
+        """``sum(cc)``, unweighted."""
+        return float(self.cc.sum())
+
+    def breakdown(self) -> dict:
+        """Sums of the cost parts: ``tc``, ``g``, ``f``, ``cc`` (raw) and ``total`` (weighted)."""
+        return {"tc": float(self.tc.sum()), "g": float(self.g.sum()), "f": float(self.f.sum()),
+                "cc": float(self.cc.sum()), "total": float(self.total)}
+
+    def runs(self) -> list:
+        """Runs of consecutive recorded frames: the stretches a viewer sees as real video.
+
+        A run continues while the next selected sample is the next frame of the same
+        sequence. Returns a list of dicts ``start, stop`` (target steps, stop exclusive),
+        ``os``, ``first_fn``, ``last_fn``.
+        """
+        if self.os is None or self.fn is None:
+            raise ValueError("this path has no os/fn arrays (build it with Path.from_positions)")
+        T = len(self)
+        cont = np.zeros(T, bool)
+        if T > 1:
+            cont[1:] = (self.os[1:] == self.os[:-1]) & (self.fn[1:] - self.fn[:-1] == 1)
+        starts = np.flatnonzero(~cont)
+        stops = np.append(starts[1:], T)
+        return [{"start": int(s), "stop": int(e), "os": int(self.os[s]),
+                 "first_fn": int(self.fn[s]), "last_fn": int(self.fn[e - 1])}
+                for s, e in zip(starts, stops)]
+
+
+class Selector:
+    """Base class of unit-selection plugins (entry-point group ``toolkit.selectors``).
+
+    Subclasses set the class attributes ``name`` (equal to the entry-point name),
+    ``version`` and ``exact`` (True if the selector finds the minimum-cost path, which the
+    conformance checks then hold it to), take their hyperparameters as explicit keyword
+    arguments of ``__init__`` stored unchanged, and implement :meth:`search`. A selector
+    may instead override :meth:`select` itself, as long as it returns a :class:`Path`.
+    """
+
+    name: str = ""
+    version: str = "0"
+    exact: bool = False
+
+    @classmethod
+    def _param_names(cls) -> list:
+        sig = inspect.signature(cls.__init__)
+        names = []
+        for p in sig.parameters.values():
+            if p.name == "self":
+                continue
+            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                raise TypeError(f"{cls.__qualname__}.__init__ must take explicit keyword "
+                                "arguments, not *args or **kwargs")
+            names.append(p.name)
+        return names
+
+    def get_params(self) -> dict:
+        """Hyperparameters as passed to ``__init__`` (read from its signature)."""
+        return {k: getattr(self, k) for k in self._param_names()}
+
+    def set_params(self, **params) -> "Selector":
+        valid = self._param_names()
+        for k, v in params.items():
+            if k not in valid:
+                from toolkit.errors import ConfigError
+
+                raise ConfigError(f"unknown parameter {k!r} for selector {self.name!r}; "
+                                  f"valid: {', '.join(valid) or 'none'}")
+            setattr(self, k, v)
+        return self
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
+
+    def search(self, lattice) -> np.ndarray:
+        """Return one candidate position per step, shape ``(T,)`` int."""
+        raise NotImplementedError
+
+    def select(self, lattice) -> Path:
+        """Choose one candidate per target frame of ``lattice``; the timed entry point."""
+        t0 = time.perf_counter()
+        positions = self.search(lattice)
+        seconds = time.perf_counter() - t0
+        return Path.from_positions(lattice, positions, selector=self.name, seconds=seconds)
+
+
+def path_cost(lattice, positions) -> float:
+    """The weighted objective of a path given as candidate positions."""
+    return lattice.path_costs(positions)["total"]
+
+
+def make_selector(selector, **params) -> Selector:
+    """A selector instance from a name (through the registry), a class or an instance."""
+    if isinstance(selector, str):
+        from toolkit.registry import get_selector
+
+        return get_selector(selector)(**params)
+    if isinstance(selector, type):
+        return selector(**params)
+    if params:
+        raise TypeError("parameters can only be given with a selector name or class")
+    return selector
+
+
+def synthesise(db, features, target_os=None, *, alignment=None, targets=None,
+               selector="viterbi", params=None, exclude_os=None, allow_own=False,
+               selector_params=None) -> Path:
+    """Select a path of database samples for a recorded sequence or for given targets.
+
+    Parameters
+    ----------
+    db : Database
+    features : ndarray of shape (len(db), d)
+        Scaled feature vectors (for a held-out test, fitted without ``target_os``).
+    target_os : int or str, optional
+        A recorded sequence to re-synthesise from its own alignment (``db.alignment``);
+        its frames are excluded from the candidates unless ``allow_own``.
+    alignment : Alignment, optional
+        Targets from this alignment instead (sampled at ``db.fps``).
+    targets : Targets, optional
+        Targets given directly.
+    selector : str, class or Selector
+        A registered name (``"viterbi"``, ``"beam"``, ``"greedy"``), a class or an instance.
+    params : CostParams or dict, optional
+    exclude_os : iterable of int, optional
+        More held-out sequences.
+    allow_own : bool
+        Let ``target_os`` supply its own frames (a sanity check, never an evaluation).
+    selector_params : dict, optional
+        Keyword arguments for a selector given by name or class.
+
+    Returns
+    -------
+    Path
+        With ``info["lattice_seconds"]`` the lattice construction time and
+        ``info["target_os"]`` the sequence (or None).
+    """
+    from toolkit.costs import CostParams
+    from toolkit.lattice import Lattice
+    from toolkit.targets import targets_from_alignment
+
+    given = sum(x is not None for x in (target_os, alignment, targets))
+    if given != 1:
+        raise ValueError("give exactly one of target_os, alignment or targets")
+    if params is None:
+        params = CostParams()
+    elif isinstance(params, dict):
+        params = CostParams.from_dict(params)
+    excl = {int(o) for o in (exclude_os or ())}
+    os_id = None
+    if target_os is not None:
+        os_id = db.sequence_id(target_os)
+        alignment = db.alignment(os_id)
+        n_frames = len(db.sequence_indices(os_id))
+        targets = targets_from_alignment(alignment, db.fps, db.inventory, n_frames=n_frames)
+        if not allow_own:
+            excl.add(os_id)
+    elif alignment is not None:
+        targets = targets_from_alignment(alignment, db.fps, db.inventory)
+    sel = make_selector(selector, **(selector_params or {}))
+    t0 = time.perf_counter()
+    lat = Lattice.from_database(db, features, targets, params, exclude_os=sorted(excl))
+    t_lat = time.perf_counter() - t0
+    path = sel.select(lat)
+    path.info.update({"lattice_seconds": t_lat, "target_os": os_id,
+                      "exclude_os": sorted(excl), "n_candidates":
+                      [lat.n_candidates(i) for i in range(lat.n_steps)]})
+    return path
