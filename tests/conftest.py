@@ -31,3 +31,20 @@ def random_db():
     from toolkit.testing import random_database
 
     return random_database()
+
+
+@pytest.fixture(scope="session")
+def small_corpus_path(tmp_path_factory):
+    """A one-minute built-in speaker with 32x32 mouths, generated once per test session."""
+    from toolkit.speaker import make_corpus
+
+    path = tmp_path_factory.mktemp("corpus") / "small.h5"
+    make_corpus(path, minutes=1.0, fps=25.0, size=32, seed=3)
+    return path
+
+
+@pytest.fixture(scope="session")
+def small_corpus(small_corpus_path):
+    from toolkit.database import load_database
+
+    return load_database(small_corpus_path)
