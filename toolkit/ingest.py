@@ -1,0 +1,481 @@
+"""Build or extend a mouth database from a recorded video and its phone alignment.
+
+:func:`ingest` is `toolkit ingest`: it reads the video (PyAV; the frame rate comes from the
+file), checks that the alignment covers it, gets facial points per frame (an OpenFace 2.0 or
+named-points CSV, or the built-in detector; :mod:`toolkit.ingest_landmarks`), estimates the
+head pose and cuts normalised mouth images (:mod:`toolkit.ingest_pose`), measures the mouth
+geometry, and writes the :class:`~toolkit.database.Database` atomically. Any error leaves an
+existing database file exactly as it was.
+
+Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
+summary counts them and the stored ``fn`` keeps the original frame numbers, so a sequence has
+gaps there. They are kept as background frames when their pose can be interpolated across a
+short gap (``max_gap`` frames).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.ingest_landmarks import MIN_CONFIDENCE, FacePoints, FaceTracker, IngestError, \
+    read_landmarks
+from toolkit.ingest_pose import DEFAULT_MOUTH_DROP, IOD_FRACTION, face_template, fit_poses, \
+    image_geometry, lip_geometry, mouth_poses, smooth_poses, usable_background, warp_mouth
+
+__all__ = ["ingest", "IngestError", "read_video_info", "iter_frames", "write_video",
+           "FacePoints", "read_landmarks"]
+
+#: A frame whose stable points miss the fitted face shape by more than this (in IOD) fails.
+MAX_SHAPE_RESIDUAL = 0.08
+
+
+# --------------------------------------------------------------------------------------
+# Video I/O
+# --------------------------------------------------------------------------------------
+def read_video_info(path) -> dict:
+    """Frame rate, frame count and frame size of a video file.
+
+    Returns
+    -------
+    dict
+        ``fps`` (float), ``frames`` (int; counted from the packets when the container does
+        not say), ``width``, ``height``, ``codec``.
+    """
+    import av
+
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        if not rate or float(rate) <= 0:
+            raise IngestError(f"{path}: the video stream does not state a frame rate")
+        frames = int(stream.frames or 0)
+        if frames <= 0:
+            try:
+                frames = sum(1 for p in container.demux(stream) if p.size)
+            except av.error.FFmpegError as e:
+                raise IngestError(f"{path}: cannot read the video: {e}") from None
+        return {"fps": float(rate), "frames": frames, "width": stream.codec_context.width,
+                "height": stream.codec_context.height, "codec": stream.codec_context.name}
+    finally:
+        container.close()
+
+
+def _open(path):
+    import av
+
+    if not Path(path).is_file():
+        raise IngestError(f"{path}: no such video file")
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, ValueError) as e:
+        raise IngestError(f"{path}: cannot read the video (not a video file, or a format or "
+                          f"codec FFmpeg does not know): {e}") from None
+    if not container.streams.video:
+        container.close()
+        raise IngestError(f"{path}: the file has no video stream")
+    return container
+
+
+def iter_frames(path):
+    """Yield every frame of a video as an RGB uint8 array of shape (H, W, 3)."""
+    import av
+
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        try:
+            for frame in container.decode(stream):
+                yield frame.to_ndarray(format="rgb24")
+        except av.error.FFmpegError as e:
+            raise IngestError(f"{path}: the video is damaged, decoding stopped: {e}") from None
+    finally:
+        container.close()
+
+
+def write_video(path, frames, fps: float, crf: int = 12) -> Path:
+    """Write RGB frames as an H.264 MP4 (yuv420p; odd sizes are padded by one pixel).
+
+    Parameters
+    ----------
+    path : str or Path
+    frames : iterable of uint8 ndarray of shape (H, W, 3)
+    fps : float
+    crf : int
+        x264 quality (0 lossless luma, 12 visually lossless, 23 the x264 default).
+    """
+    import fractions
+
+    import av
+
+    path = Path(path)
+    rate = fractions.Fraction(fps).limit_denominator(1001)
+    with av.open(str(path), "w") as out:
+        stream = None
+        for img in frames:
+            img = np.ascontiguousarray(img, np.uint8)
+            h, w = img.shape[:2]
+            if h % 2 or w % 2:
+                img = np.pad(img, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+            if stream is None:
+                stream = out.add_stream("libx264", rate=rate)
+                stream.width, stream.height = img.shape[1], img.shape[0]
+                stream.pix_fmt = "yuv420p"
+                stream.options = {"crf": str(crf), "preset": "fast"}
+            for pkt in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                out.mux(pkt)
+        if stream is not None:
+            for pkt in stream.encode():
+                out.mux(pkt)
+    return path
+
+
+# --------------------------------------------------------------------------------------
+# The ingest step
+# --------------------------------------------------------------------------------------
+def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, size: int = 64,
+           tier: str | None = None, progress=None, min_confidence: float = MIN_CONFIDENCE,
+           smooth: float = 1.0, iod_fraction: float = IOD_FRACTION, max_gap: int = 5,
+           background: bool = True, background_size: int = 256, inventory=None,
+           text: str = "") -> dict:
+    """Ingest one recorded sequence into a mouth database.
+
+    Parameters
+    ----------
+    video : str or Path
+        The recording (any container and codec FFmpeg reads); its frame rate is used.
+    alignment : str or Path
+        Phone alignment of the recording (TextGrid, HTK .lab or CSV; see
+        :func:`toolkit.alignment.read_alignment`). It must last as long as the video, within
+        one frame.
+    db_path : str or Path
+        Database to write. Without ``append`` it must not exist yet; with ``append`` it must.
+    landmarks : str or Path, optional
+        OpenFace 2.0 CSV or named-points CSV with one row per video frame; without it the
+        built-in detector and tracker is used.
+    append : bool
+        Add the recording as a new sequence (next ``os`` number) of the existing database.
+        Refused when the image size, fps or phone inventory differ, or the sequence name
+        (the video's file stem) is already there.
+    size : int
+        Side of the normalised mouth images in pixels.
+    tier : str, optional
+        TextGrid tier holding the phones (default: 'phones' or the only interval tier).
+    progress : bool, optional
+        Show a progress bar (default: on a terminal only).
+    min_confidence : float
+        Landmark frames with a lower confidence are failed.
+    smooth : float
+        Standard deviation in frames of the Gaussian that smooths the head pose (0: off).
+    iod_fraction : float
+        Inter-ocular distance in the normalised image, as a fraction of ``size``.
+    max_gap : int
+        Failed frames inside a run of at most this many are still kept as background.
+    background : bool
+        Store the full frames (downscaled) and mouth poses for rendering.
+    background_size : int
+        Background frames are downscaled so their longer side is at most this.
+    inventory : sequence of str, optional
+        Phone inventory (default: the existing database's, else the toolkit default).
+    text : str
+        What was said (stored as the sequence text).
+
+    Returns
+    -------
+    dict
+        Summary: ``db``, ``sequence``, ``os``, ``fps``, ``frames``, ``samples``,
+        ``failed_frames`` (count), ``failed`` (list of frame numbers), ``failure_reasons``
+        (reason -> count), ``background_frames``, ``landmark_source``, ``geometry_source``,
+        ``video_duration``, ``alignment_duration``, ``pose_residual_px`` (median),
+        ``warnings``.
+    """
+    from toolkit import __version__
+    from toolkit.alignment import read_alignment
+    from toolkit.database import Database
+    from toolkit.phones import DEFAULT_INVENTORY
+    from toolkit.progress import progress as bar
+
+    video, alignment, db_path = Path(video), Path(alignment), Path(db_path)
+    disable = None if progress is None else not progress
+    warnings = []
+    if size < 8:
+        raise IngestError(f"--size {size}: mouth images must be at least 8 pixels wide")
+
+    # --- the existing database: every refusal happens before any heavy work -------------
+    old = None
+    if db_path.exists() and not append:
+        raise IngestError(f"{db_path}: the database exists; pass --append to add this "
+                          "recording to it, or name a new file")
+    if append:
+        if not db_path.exists():
+            raise IngestError(f"{db_path}: --append needs an existing database; there is no "
+                              "such file (leave out --append to create it)")
+        old = Database.load(db_path)
+        if old.image_shape != (size, size, 3):
+            raise IngestError(
+                f"{db_path}: cannot append {size}x{size} mouth images to a database of "
+                f"{old.image_shape[0]}x{old.image_shape[1]} images; pass --size "
+                f"{old.image_shape[0]}" + ("" if old.image_shape[0] == old.image_shape[1]
+                                           else " (its images are not square)")
+            )
+        if inventory is not None and tuple(inventory) != old.inventory:
+            raise IngestError(
+                f"{db_path}: the database's phone inventory ({len(old.inventory)} labels: "
+                f"{', '.join(old.inventory[:6])}, ...) differs from the one given "
+                f"({len(tuple(inventory))} labels); a database has one inventory"
+            )
+        inventory = old.inventory
+    inventory = tuple(inventory) if inventory is not None else DEFAULT_INVENTORY
+    name = video.stem
+    if old is not None and name in old.sequence_names:
+        raise IngestError(f"{db_path}: it already has a sequence named {name!r} (from the "
+                          "video's file name); rename the video to ingest it again")
+
+    info = read_video_info(video)
+    fps, n = info["fps"], info["frames"]
+    if old is not None and abs(old.fps - fps) > 1e-3 * old.fps:
+        raise IngestError(f"{video}: {fps:g} fps, but the database {db_path} is at "
+                          f"{old.fps:g} fps; convert the video to {old.fps:g} fps first")
+    align = read_alignment(alignment, tier=tier, inventory=inventory)
+    _check_duration(align, alignment, video, n, fps)
+
+    # --- facial points ----------------------------------------------------------------
+    if landmarks is not None:
+        fp = read_landmarks(landmarks, min_confidence=min_confidence)
+        if len(fp) != n:
+            raise IngestError(
+                f"{landmarks}: {len(fp)} frames of landmarks, but the video {video} has {n} "
+                "frames; the landmarks must come from this video, one row per frame"
+            )
+    else:
+        tracker = FaceTracker()
+        count = 0
+        for img in bar(iter_frames(video), total=n, desc="tracking the head", disable=disable,
+                       unit="frame"):
+            tracker.update(img)
+            count += 1
+        _check_decoded(video, count, n)
+        fp = tracker.result()
+    if not fp.ok.any():
+        why = Counter(r for r in fp.reasons if r).most_common(1)
+        raise IngestError(f"{landmarks or video}: no frame has usable facial points "
+                          f"({why[0][0] if why else 'no face'}); nothing to ingest")
+
+    # --- head pose ------------------------------------------------------------------------
+    ok = fp.ok.copy()
+    reasons = list(fp.reasons)
+    tpl = face_template(fp.stable, ok, fp.left_idx, fp.right_idx)
+    c, t, res = fit_poses(fp.stable, ok, tpl)
+    iod = np.abs(c)
+    for i in np.flatnonzero(ok):
+        if not np.isfinite(c[i]) or res[i] > MAX_SHAPE_RESIDUAL * iod[i]:
+            ok[i] = False
+            reasons[i] = "points do not fit the face shape"
+    if not ok.any():
+        raise IngestError(f"{landmarks or video}: the facial points fit no consistent face "
+                          "shape in any frame")
+    if ok.sum() < fp.ok.sum():
+        # Outliers were dropped: refit the template on the clean frames.
+        tpl = face_template(fp.stable, ok, fp.left_idx, fp.right_idx)
+        c, t, res = fit_poses(fp.stable, ok, tpl)
+    mouth_pts = None
+    if fp.lips is not None:
+        mouth_pts = fp.lips.mean(axis=1)
+    elif fp.mouth is not None:
+        mouth_pts = fp.mouth
+    if mouth_pts is not None:
+        face = (mouth_pts[ok] - t[ok]) / c[ok]
+        mouth = complex(np.median(face.real), np.median(face.imag))
+    else:
+        mouth = complex(0.0, DEFAULT_MOUTH_DROP)
+    raw = mouth_poses(c, t, mouth, size, iod_fraction)
+    poses = smooth_poses(raw, ok, sigma=smooth)
+    usable = usable_background(ok, max_gap) if background else np.zeros(n, bool)
+
+    # --- cut the mouths, keep the background ---------------------------------------------
+    f_bg = min(1.0, background_size / max(info["width"], info["height"]))
+    crops, bg_frames = [], []
+    count = 0
+    import cv2
+
+    for i, img in enumerate(bar(iter_frames(video), total=n, desc="cutting mouths",
+                                disable=disable, unit="frame")):
+        count += 1
+        if i >= n:
+            continue
+        if ok[i]:
+            crops.append(warp_mouth(img, poses[i], size))
+        if usable[i]:
+            if f_bg < 1.0:
+                img = cv2.resize(img, None, fx=f_bg, fy=f_bg, interpolation=cv2.INTER_AREA)
+            bg_frames.append(img)
+    _check_decoded(video, count, n)
+    images = np.stack(crops).astype(np.uint8)
+    fn = np.flatnonzero(ok)
+
+    if fp.lips is not None:
+        geometry = lip_geometry(fp.lips[ok], poses[ok], size)
+        geometry_source = "lip landmarks (outer contour 48-54 width, 51-57 height)" \
+            if fp.source == "openface" else "lip landmarks (mouth_left/right/top/bottom)"
+    else:
+        geometry = image_geometry(images)
+        geometry_source = "image (lip-colour and darkness segmentation, approximate)"
+
+    labels = align.sample(fps, n)
+    phone_all = np.array([inventory.index(p) for p in labels], np.int16)
+
+    bg = bg_mouth = None
+    if bg_frames:
+        bg = np.stack(bg_frames)
+        bg_mouth = poses[usable].copy()
+        if f_bg < 1.0:
+            # cv2.resize maps pixel centres by x' = (x + 0.5) f - 0.5.
+            bg_mouth[:, 0] = (bg_mouth[:, 0] + 0.5) * f_bg - 0.5
+            bg_mouth[:, 1] = (bg_mouth[:, 1] + 0.5) * f_bg - 0.5
+            bg_mouth[:, 2] *= f_bg
+
+    # --- assemble and write ------------------------------------------------------------
+    os_new = 0 if old is None else old.n_sequences
+    failed = np.flatnonzero(~ok)
+    why = Counter(reasons[i] for i in failed)
+    entry = {
+        "sequence": name, "os": os_new, "video": _file_info(video),
+        "alignment": _file_info(alignment),
+        "landmarks": _file_info(landmarks) if landmarks is not None else None,
+        "landmark_source": fp.source, "geometry_source": geometry_source,
+        "frames": int(n), "samples": int(ok.sum()), "failed_frames": int(len(failed)),
+        "fps": fps, "video_codec": info["codec"], "frame_size": [info["width"], info["height"]],
+        "toolkit_version": __version__,
+        "ingested_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "settings": {"size": size, "iod_fraction": iod_fraction, "smooth": smooth,
+                     "min_confidence": min_confidence, "max_gap": max_gap,
+                     "mouth_in_face_frame": [mouth.real, mouth.imag]},
+    }
+    new = {
+        "images": images, "os": np.full(len(fn), os_new), "fn": fn,
+        "phone": phone_all[fn], "geometry": geometry,
+    }
+    seg = {"os": np.full(len(align), os_new), "start": align.starts, "end": align.ends,
+           "phone": np.array([inventory.index(p) for p in align.phones])}
+    if old is None:
+        db = Database(
+            images=new["images"], os=new["os"], fn=new["fn"], phone=new["phone"],
+            geometry=new["geometry"], fps=fps, inventory=inventory, sequence_names=[name],
+            sequence_texts=[text],
+            provenance={"generator": "toolkit ingest", "toolkit_version": __version__,
+                        "synthetic": False, "sources": [entry]},
+            background=bg, background_mouth=bg_mouth, segments=seg,
+        )
+    else:
+        db = _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings)
+    db.save(db_path)
+
+    summary = {
+        "db": str(db_path), "sequence": name, "os": os_new, "fps": fps, "frames": int(n),
+        "samples": int(ok.sum()), "failed_frames": int(len(failed)),
+        "failed": [int(i) for i in failed], "failure_reasons": dict(why),
+        "background_frames": 0 if bg is None else int(len(bg)),
+        "landmark_source": fp.source, "geometry_source": geometry_source,
+        "video_duration": n / fps, "alignment_duration": align.duration,
+        "pose_residual_px": float(np.nanmedian(res[ok])) if ok.any() else float("nan"),
+        "database_samples": len(db), "database_sequences": db.n_sequences,
+        "warnings": warnings,
+    }
+    return summary
+
+
+def _check_duration(align, alignment, video, n, fps):
+    dur = n / fps
+    if abs(align.duration - dur) > 1.0 / fps + 1e-9:
+        raise IngestError(
+            f"{alignment}: the alignment lasts {align.duration:.3f} s but the video {video} "
+            f"lasts {dur:.3f} s ({n} frames at {fps:g} fps); they differ by "
+            f"{abs(align.duration - dur):.3f} s, more than one frame ({1 / fps:.3f} s). Is the "
+            "alignment for this video?"
+        )
+
+
+def _check_decoded(video, count, n):
+    if count != n:
+        raise IngestError(f"{video}: decoded {count} frames, but the file announces {n}; the "
+                          "video may be truncated or have a variable frame rate (re-encode it "
+                          "at a constant frame rate)")
+
+
+def _file_info(path) -> dict:
+    path = Path(path)
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return {"name": path.name, "path": str(path.resolve()), "bytes": path.stat().st_size,
+            "sha256": h.hexdigest()}
+
+
+def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
+    """The old database plus one sequence (a new Database; ``old`` is not changed)."""
+    import cv2
+
+    from toolkit.database import Database
+
+    n_new = len(new["os"])
+    art = None
+    if old.articulation is not None:
+        # Recorded video has no ground-truth articulation: NaN marks "unknown".
+        art = np.concatenate([old.articulation,
+                              np.full((n_new, old.articulation.shape[1]), np.nan, np.float32)])
+        warnings.append("the database has ground-truth articulation; the new sequence's "
+                        "rows are NaN (unknown)")
+    if old.segments is not None:
+        oseg = old.segments
+    else:
+        parts = [old.alignment(s) for s in range(old.n_sequences)]
+        oseg = {"os": np.concatenate([np.full(len(a), s) for s, a in enumerate(parts)]),
+                "start": np.concatenate([a.starts for a in parts]),
+                "end": np.concatenate([a.ends for a in parts]),
+                "phone": np.concatenate([[old.inventory.index(p) for p in a.phones]
+                                         for a in parts])}
+    segments = {k: np.concatenate([np.asarray(oseg[k]), np.asarray(seg[k])]) for k in seg}
+    obg, obm = old.background, old.background_mouth
+    if bg is not None and obg is not None and bg.shape[1:] != obg.shape[1:]:
+        (h0, w0), (h1, w1) = obg.shape[1:3], bg.shape[1:3]
+        if abs(w0 / h0 - w1 / h1) < 0.01 * (w0 / h0):
+            f = w0 / w1
+            bg = np.stack([cv2.resize(b, (w0, h0), interpolation=cv2.INTER_AREA) for b in bg])
+            bg_mouth = bg_mouth.copy()
+            bg_mouth[:, 0] = (bg_mouth[:, 0] + 0.5) * f - 0.5
+            bg_mouth[:, 1] = (bg_mouth[:, 1] + 0.5) * f - 0.5
+            bg_mouth[:, 2] *= f
+        else:
+            warnings.append(f"background frames not stored: this video's frames ({w1}x{h1}) "
+                            f"have another shape than the database's ({w0}x{h0})")
+            bg = bg_mouth = None
+    if bg is None:
+        bg_all, bm_all = obg, obm
+    elif obg is None:
+        bg_all, bm_all = bg, bg_mouth
+    else:
+        bg_all = np.concatenate([obg, bg])
+        bm_all = np.concatenate([obm, bg_mouth])
+    prov = dict(old.provenance)
+    prov["sources"] = list(prov.get("sources", [])) + [entry]
+    prov.setdefault("synthetic", False)
+    if prov["synthetic"]:
+        prov["contains_recorded"] = True
+    return Database(
+        images=np.concatenate([old.images, new["images"]]),
+        os=np.concatenate([old.os, new["os"]]), fn=np.concatenate([old.fn, new["fn"]]),
+        phone=np.concatenate([old.phone, new["phone"]]),
+        geometry=np.concatenate([old.geometry, new["geometry"]]), fps=old.fps,
+        inventory=old.inventory, sequence_names=list(old.sequence_names) + [name],
+        sequence_texts=list(old.sequence_texts) + [text], provenance=prov,
+        articulation=art, articulation_names=old.articulation_names,
+        background=bg_all, background_mouth=bm_all, segments=segments,
+    )
