@@ -1,0 +1,73 @@
+"""`toolkit ingest`: add a recorded video and its phone alignment to a mouth database."""
+
+ORDER = 30
+
+
+def register(sub):
+    p = sub.add_parser(
+        "ingest", help="build or extend a mouth database from a recorded video",
+        description="Read a video of one speaker and its phone alignment (TextGrid, HTK .lab "
+        "or CSV), estimate the head pose in every frame, cut normalised mouth images, measure "
+        "mouth height and width, and write them to a mouth database (atomically: on any error "
+        "an existing database is left untouched). Facial points come from --landmarks (an "
+        "OpenFace 2.0 FeatureExtraction CSV, or a CSV of named points: frame, left_eye_x, "
+        "left_eye_y, right_eye_x, right_eye_y, optional nose_x, nose_y, mouth_left_x/_y, "
+        "mouth_right_x/_y, mouth_top_x/_y, mouth_bottom_x/_y, confidence, success) or, "
+        "without it, from a built-in face detector and head tracker. Frames where detection "
+        "fails or confidence is low are reported and left out of the samples.")
+    p.add_argument("--video", required=True, help="the recording (any format FFmpeg reads)")
+    p.add_argument("--alignment", required=True,
+                   help="phone alignment of the video (.TextGrid, .lab, .csv)")
+    p.add_argument("--db", required=True, help="database file (.h5) to create or append to")
+    p.add_argument("--landmarks", default=None,
+                   help="facial points per frame: OpenFace 2.0 CSV or named-points CSV")
+    p.add_argument("--append", action="store_true",
+                   help="add the video as a new sequence of an existing database")
+    p.add_argument("--size", type=int, default=64,
+                   help="mouth image size in pixels (default 64)")
+    p.add_argument("--tier", default=None,
+                   help="TextGrid tier with the phones (default: 'phones' or the only one)")
+    p.add_argument("--min-confidence", type=float, default=None,
+                   help="landmark frames below this confidence are dropped (default 0.75)")
+    p.add_argument("--smooth", type=float, default=1.0,
+                   help="head-pose smoothing, Gaussian sigma in frames (default 1; 0 = off)")
+    p.add_argument("--text", default="", help="what is said in the video (stored with it)")
+    p.add_argument("--no-background", action="store_true",
+                   help="do not store the full frames for rendering")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    import json
+
+    from toolkit.ingest import ingest
+    from toolkit.ingest_landmarks import MIN_CONFIDENCE
+
+    s = ingest(args.video, args.alignment, args.db, landmarks=args.landmarks,
+               append=args.append, size=args.size, tier=args.tier,
+               min_confidence=MIN_CONFIDENCE if args.min_confidence is None
+               else args.min_confidence,
+               smooth=args.smooth, background=not args.no_background, text=args.text)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"{'appended to' if args.append else 'wrote'} {s['db']}: sequence {s['sequence']!r} "
+          f"(os {s['os']}), {s['samples']} of {s['frames']} frames as mouth samples at "
+          f"{s['fps']:g} fps; the database now has {s['database_samples']} samples in "
+          f"{s['database_sequences']} sequences")
+    print(f"points     {s['landmark_source']}; geometry from {s['geometry_source']}")
+    print(f"durations  video {s['video_duration']:.3f} s, alignment "
+          f"{s['alignment_duration']:.3f} s")
+    if s["failed_frames"]:
+        few = ", ".join(str(i) for i in s["failed"][:12])
+        more = ", ..." if s["failed_frames"] > 12 else ""
+        print(f"dropped    {s['failed_frames']} frames (not samples): {few}{more}")
+        for why, k in sorted(s["failure_reasons"].items(), key=lambda kv: -kv[1]):
+            print(f"           {k:>5} x {why}")
+    else:
+        print("dropped    no frames")
+    print(f"background {s['background_frames']} frames stored")
+    for w in s["warnings"]:
+        print(f"warning: {w}")
+    return 0
