@@ -143,7 +143,7 @@ def targets_from_phones(phones, durations_s, fps: float, inventory=DEFAULT_INVEN
     bad = np.flatnonzero(~np.isfinite(d) | (d <= 0))
     if bad.size:
         k = int(bad[0])
-        raise AlignmentError(f"{source}: phone {k} ({phones[k]!r}) has duration {d[k]!r} s; "
+        raise AlignmentError(f"{source}: phone {k} ({phones[k]!r}) has duration {float(d[k])!r} s; "
                              "durations must be positive seconds")
     inventory = tuple(inventory)
     labels = []

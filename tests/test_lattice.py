@@ -1,0 +1,225 @@
+"""The lattice: candidates, fallbacks, caps, and its fast cost paths against the definitions."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from toolkit import costs
+from toolkit.costs import CostParams
+from toolkit.errors import DatabaseError
+from toolkit.lattice import Lattice, build_lattice
+from toolkit.phones import DEFAULT_INVENTORY as INV
+from toolkit.targets import Targets, targets_from_phones
+from toolkit.testing.selectors import random_lattice, reference_concat_costs
+
+
+def _arrays(seed=0, n_seq=6, frames=30, phones=("SIL", "AA", "M", "IY"), d=4):
+    rng = np.random.default_rng(seed)
+    os_, fn, ph, X = [], [], [], []
+    for s in range(n_seq):
+        lab = []
+        while len(lab) < frames:
+            lab += [INV.index(phones[rng.integers(len(phones))])] * int(rng.integers(2, 5))
+        os_.append(np.full(frames, s))
+        fn.append(np.arange(frames))
+        ph.append(lab[:frames])
+        X.append(np.cumsum(rng.normal(size=(frames, d)), 0))
+    return np.concatenate(X), np.concatenate(os_), np.concatenate(fn), np.concatenate(ph)
+
+
+def _targets(labels):
+    return Targets([INV.index(p) for p in labels], 25.0, INV)
+
+
+def test_candidates_are_same_phone_samples_of_kept_sequences():
+    X, os_, fn, ph = _arrays()
+    t = _targets(["SIL", "M", "M", "AA", "IY"])
+    lat = build_lattice(X, os_, fn, ph, t, exclude_os=[2, 4])
+    assert lat.n_steps == 5
+    for i, lab in enumerate(t.labels):
+        c = lat.candidates(i)
+        want = np.flatnonzero((ph == INV.index(lab)) & ~np.isin(os_, [2, 4]))
+        assert np.array_equal(c, want)
+        assert lat.target_costs(i).shape == c.shape
+    # consecutive same-phone targets share one candidate array
+    assert lat.candidates(1) is lat.candidates(2)
+    assert lat.candidate_set_id(1) == lat.candidate_set_id(2) != lat.candidate_set_id(3)
+
+
+def test_weighted_target_costs_apply_alpha_t():
+    X, os_, fn, ph = _arrays()
+    lat = build_lattice(X, os_, fn, ph, _targets(["AA", "M"]), CostParams(alpha_t=2.5),
+                        dtype=np.float64)
+    np.testing.assert_allclose(lat.target_costs(1, weighted=True), 2.5 * lat.target_costs(1))
+
+
+def test_target_costs_equal_the_formula():
+    X, os_, fn, ph = _arrays(seed=3)
+    prm = CostParams(n=3, beta1=0.5)
+    t = _targets(["SIL", "AA", "M", "IY", "SIL"])
+    lat = build_lattice(X, os_, fn, ph, t, prm, exclude_os=[0])
+    M = costs.phone_distance_matrix(X[os_ != 0], ph[os_ != 0], len(INV), INV)
+    np.testing.assert_allclose(lat.M, M)
+    sil = INV.index("SIL")
+    ctx = costs.sample_context(os_, fn, ph, 3, sil)
+    v = costs.context_weights(3, 0.5)
+    tctx = t.context(3)
+    for i in range(5):
+        c = lat.candidates(i)
+        want = (v[None] * M[tctx[i][None, :], ctx[c]]).sum(1)
+        np.testing.assert_allclose(lat.target_costs(i), want)
+
+
+def test_held_out_sequences_do_not_shape_m():
+    X, os_, fn, ph = _arrays()
+    t = _targets(["AA", "M"])
+    a = build_lattice(X, os_, fn, ph, t, exclude_os=[1])
+    X2 = X.copy()
+    X2[os_ == 1] += 100.0
+    b = build_lattice(X2, os_, fn, ph, t, exclude_os=[1])
+    np.testing.assert_allclose(a.M, b.M)
+
+
+def test_max_candidates_keeps_the_lowest_target_costs():
+    X, os_, fn, ph = _arrays()
+    t = _targets(["SIL", "AA", "AA", "M"])
+    full = build_lattice(X, os_, fn, ph, t)
+    cap = build_lattice(X, os_, fn, ph, t, CostParams(max_candidates=7))
+    for i in range(4):
+        c, tc = cap.candidates(i), cap.target_costs(i)
+        assert len(c) == 7 and np.all(np.diff(c) > 0)
+        fc, ftc = full.candidates(i), full.target_costs(i)
+        assert np.isin(c, fc).all()
+        assert tc.max() <= np.sort(ftc)[7]  # nothing cheaper was dropped
+        np.testing.assert_allclose(tc, ftc[np.searchsorted(fc, c)])
+
+
+def test_phone_without_samples_falls_back_to_nearest_with_a_warning():
+    X, os_, fn, ph = _arrays(phones=("SIL", "AA", "M", "IY"))
+    # B has no samples; its viseme class mate M does, so M is its nearest phone
+    t = _targets(["SIL", "B", "B", "AA"])
+    with pytest.warns(UserWarning, match=r"phone 'B' has no samples.*candidates of 'M'"):
+        lat = build_lattice(X, os_, fn, ph, t, inventory=INV)
+    assert np.array_equal(lat.candidates(1), np.flatnonzero(ph == INV.index("M")))
+    assert lat.source_phone[1] == INV.index("M")
+    # the phone held out entirely: still a candidate set, never empty
+    ph2 = np.where(ph == INV.index("AA"), INV.index("SIL"), ph)
+    with pytest.warns(UserWarning, match="phone 'AA'"):
+        lat2 = build_lattice(X, os_, fn, ph2, _targets(["AA"]))
+    used = lat2.source_phone[0]
+    assert used != INV.index("AA") and lat2.n_candidates(0) == np.count_nonzero(ph2 == used)
+
+
+def test_everything_held_out_is_a_clear_error():
+    X, os_, fn, ph = _arrays(n_seq=2)
+    with pytest.raises(DatabaseError, match=r"held-out sequences \[0, 1\]"):
+        build_lattice(X, os_, fn, ph, _targets(["AA"]), exclude_os=[0, 1])
+
+
+def test_bad_arrays_are_refused():
+    X, os_, fn, ph = _arrays(n_seq=2)
+    with pytest.raises(ValueError, match="features must be"):
+        build_lattice(X[:-1], os_, fn, ph, _targets(["AA"]))
+    X[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        build_lattice(X, os_, fn, ph, _targets(["AA"]))
+
+
+@pytest.mark.parametrize("dtype,tol", [(np.float64, 1e-9), (np.float32, 2e-4)])
+def test_concat_costs_equal_the_definition(dtype, tol):
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        lat = random_lattice(rng, n_steps=int(rng.integers(2, 6)), dtype=dtype)
+        for i in range(1, lat.n_steps):
+            ref = reference_concat_costs(lat, i)
+            cc, g, f = lat.concat_costs(i, parts=True)
+            np.testing.assert_allclose(cc, ref, atol=tol, rtol=tol)
+            a, b = lat.candidates(i - 1)[:, None], lat.candidates(i)[None, :]
+            np.testing.assert_allclose(
+                g, costs.g_cost(lat.os[a], lat.fn[a], lat.os[b], lat.fn[b], lat.params),
+                atol=1e-6)
+            np.testing.assert_allclose(f, costs.f_cost(lat.features[a], lat.features[b]),
+                                       atol=tol * 10, rtol=tol)
+            sub = np.flatnonzero(rng.random(lat.n_candidates(i - 1)) < 0.6)
+            if sub.size:
+                np.testing.assert_allclose(lat.concat_costs(i, prev=sub), ref[sub], atol=tol,
+                                           rtol=tol)
+
+
+@pytest.mark.parametrize("dtype,tol", [(np.float64, 1e-9), (np.float32, 2e-4)])
+def test_best_transitions_equal_the_dense_min_plus_product(dtype, tol):
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        lat = random_lattice(rng, n_steps=int(rng.integers(2, 6)), dtype=dtype)
+        for i in range(1, lat.n_steps):
+            ref = reference_concat_costs(lat, i)
+            acc = rng.uniform(0, 5, size=lat.n_candidates(i - 1)) + 1000.0
+            best, arg = lat.best_transitions(i, acc)
+            S = acc[:, None] + ref
+            np.testing.assert_allclose(best, S.min(0), rtol=1e-7, atol=tol * 10)
+            # the argument attains the minimum (ties may pick either)
+            np.testing.assert_allclose(S[arg, np.arange(S.shape[1])], S.min(0), atol=tol * 10,
+                                       rtol=1e-7)
+            sub = np.flatnonzero(rng.random(lat.n_candidates(i - 1)) < 0.5)
+            if sub.size:
+                b2, a2 = lat.best_transitions(i, acc[sub], prev=sub)
+                np.testing.assert_allclose(b2, S[sub].min(0), rtol=1e-7, atol=tol * 10)
+                assert np.isin(a2, sub).all()
+
+
+def test_reused_candidate_sets_give_the_same_transitions_as_fresh_ones():
+    X, os_, fn, ph = _arrays(seed=5)
+    t = _targets(["AA"] * 6 + ["M"] * 3)
+    lat = build_lattice(X, os_, fn, ph, t, dtype=np.float64)
+    fresh = build_lattice(X, os_, fn, ph, t, dtype=np.float64, cache_bytes=0)
+    rng = np.random.default_rng(0)
+    for i in range(1, 9):
+        acc = rng.uniform(size=lat.n_candidates(i - 1))
+        b1, a1 = lat.best_transitions(i, acc)
+        b2, a2 = fresh.best_transitions(i, acc)
+        np.testing.assert_allclose(b1, b2, rtol=1e-12)
+        assert np.array_equal(a1, a2)
+    assert lat._dense_bytes == 0  # matrices freed after their last use
+
+
+def test_path_costs_by_hand():
+    # two sequences; path: (s0 f0) -> (s0 f1) natural -> (s1 f0) jump
+    X = np.array([[0.0, 0], [3, 4], [3, 5], [0, 0]])
+    os_ = np.array([0, 0, 1, 1])
+    fn = np.array([0, 1, 0, 1])
+    ph = np.array([INV.index("AA")] * 4)
+    prm = CostParams(alpha_t=2.0, alpha_c=0.5, n=0)
+    lat = build_lattice(X, os_, fn, ph, _targets(["AA"] * 3), prm, dtype=np.float64)
+    c = lat.path_costs(lat.positions_of([0, 1, 2]))
+    np.testing.assert_allclose(c["g"], [0, 0, prm.w_jump])
+    np.testing.assert_allclose(c["f"], [0, 5, 1])
+    np.testing.assert_allclose(c["tc"], [0, 0, 0])  # n=0, same phone: M(AA, AA) = 0
+    assert c["total"] == pytest.approx(0.5 * (6 + prm.w_jump))
+    with pytest.raises(ValueError, match="not a candidate"):
+        lat.positions_of([0, 1, 9])
+    with pytest.raises(ValueError, match="one position per step"):
+        lat.path_costs([0, 1])
+
+
+def test_from_database_remaps_and_checks_fps(random_db):
+    X = np.asarray(random_db.geometry, dtype=float)
+    t = targets_from_phones(["AA", "M", "IY"], [0.08, 0.08, 0.08], random_db.fps, INV)
+    lat = Lattice.from_database(random_db, X, t, exclude_os=[0])
+    assert lat.n_steps == 6
+    assert not np.isin(random_db.os[lat.candidates(0)], [0]).any()
+    t2 = targets_from_phones(["AA"], [0.2], 50.0, INV)
+    with pytest.raises(DatabaseError, match="50 fps"):
+        Lattice.from_database(random_db, X, t2)
+
+
+def test_float32_lattice_reports_exact_path_costs():
+    # search precision is float32, but the reported breakdown comes from float64 differences
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lat = random_lattice(3, n_steps=4, dtype=np.float32)
+    pos = np.zeros(4, int)
+    c = lat.path_costs(pos)
+    idx = c["indices"]
+    np.testing.assert_allclose(c["f"][1:], np.linalg.norm(np.diff(lat.features[idx], axis=0),
+                                                          axis=1), rtol=1e-12)
