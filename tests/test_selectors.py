@@ -1,0 +1,201 @@
+"""Selectors: conformance (against brute force), their relations, synthesise, and the CLI."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from toolkit.errors import PluginError
+from toolkit.registry import get_selector
+from toolkit.selection import Path, Selector, synthesise
+from toolkit.testing.selectors import (
+    brute_force_path,
+    check_selector,
+    check_selector_matches_brute_force,
+    check_selector_never_beats_brute_force,
+    check_selector_reports_lattice_costs,
+    random_lattice,
+    selector_checks,
+)
+from toolkit_plugins.beam import BeamSelector
+from toolkit_plugins.greedy import GreedySelector
+from toolkit_plugins.viterbi import ViterbiSelector
+
+SELECTORS = [ViterbiSelector(), BeamSelector(), BeamSelector(width=2), GreedySelector()]
+CASES = [(s, c) for s in SELECTORS for c in selector_checks(s)]
+
+
+@pytest.mark.parametrize("selector,check", CASES,
+                         ids=[f"{s!r}-{c.func.__name__}" for s, c in CASES])
+def test_builtin_selectors_pass_the_conformance_checks(selector, check):
+    check()
+
+
+@pytest.mark.parametrize("name,cls", [("viterbi", ViterbiSelector), ("beam", BeamSelector),
+                                      ("greedy", GreedySelector)])
+def test_selectors_are_registered_under_their_name(name, cls):
+    assert get_selector(name) is cls and cls.name == name
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_viterbi_matches_brute_force_on_random_lattices(seed):
+    lat = random_lattice(seed)
+    path = ViterbiSelector().select(lat)
+    bpos, _ = brute_force_path(lat)
+    best = lat.path_costs(bpos)["total"]
+    assert path.total == pytest.approx(best, rel=1e-7, abs=1e-9)
+
+
+def test_wide_beam_equals_viterbi_and_width_one_equals_greedy():
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        lat = random_lattice(rng, n_steps=int(rng.integers(2, 7)))
+        v = ViterbiSelector().select(lat)
+        wide = BeamSelector(width=max(lat.n_candidates(i) for i in range(lat.n_steps))).select(lat)
+        assert wide.total == pytest.approx(v.total, rel=1e-9, abs=1e-9)
+        one = BeamSelector(width=1).select(lat)
+        greedy = GreedySelector().select(lat)
+        assert one.total == pytest.approx(greedy.total, rel=1e-9, abs=1e-9)
+        assert greedy.total >= v.total - 1e-9
+
+
+def test_beam_width_is_validated():
+    with pytest.raises(Exception, match=r"width=0 is out of range"):
+        BeamSelector(width=0).select(random_lattice(0))
+
+
+class _FirstCandidate(Selector):
+    """A wrong 'exact' selector: always the first candidate."""
+
+    name = "first"
+    exact = True
+
+    def __init__(self):
+        pass
+
+    def search(self, lattice):
+        return np.zeros(lattice.n_steps, dtype=np.int64)
+
+
+class _Liar(ViterbiSelector):
+    """Finds the optimum but reports a lower cost than it has."""
+
+    name = "liar"
+
+    def select(self, lattice):
+        p = super().select(lattice)
+        p.total -= 1.0
+        return p
+
+
+def test_checks_catch_a_selector_that_is_not_exact():
+    with pytest.raises(AssertionError, match="brute force finds"):
+        check_selector_matches_brute_force(_FirstCandidate())
+    # declared approximate, the same selector passes: it never claims a lower cost
+    check_selector_never_beats_brute_force(_FirstCandidate(), exact=False)
+
+
+def test_checks_catch_a_misreported_cost():
+    with pytest.raises(AssertionError, match="total"):
+        check_selector_reports_lattice_costs(_Liar())
+    with pytest.raises(AssertionError, match="below the minimum"):
+        check_selector_never_beats_brute_force(_Liar())
+
+
+def test_check_selector_accepts_a_class():
+    check_selector(GreedySelector)
+
+
+def test_selector_params_are_stored_unchanged():
+    b = BeamSelector(width=7)
+    assert b.get_params() == {"width": 7}
+    assert repr(b) == "BeamSelector(width=7)"
+    with pytest.raises(Exception, match="unknown parameter 'depth'"):
+        b.set_params(depth=3)
+
+
+def test_path_runs_follow_recorded_frames():
+    lat = random_lattice(0, n_steps=3)
+    p = Path(indices=np.arange(6), tc=np.zeros(6), g=np.zeros(6), f=np.zeros(6),
+             cc=np.zeros(6), total=0.0, os=np.array([0, 0, 0, 1, 1, 0]),
+             fn=np.array([3, 4, 4, 7, 8, 9]))
+    runs = p.runs()
+    assert [(r["start"], r["stop"], r["os"], r["first_fn"], r["last_fn"]) for r in runs] == [
+        (0, 2, 0, 3, 4), (2, 3, 0, 4, 4), (3, 5, 1, 7, 8), (5, 6, 0, 9, 9)]
+    q = ViterbiSelector().select(lat)
+    assert sum(r["stop"] - r["start"] for r in q.runs()) == 3
+    assert q.breakdown()["total"] == q.total
+
+
+# --- synthesise -------------------------------------------------------------------------
+def _features(db):
+    # smooth per-sequence features: the images' mean colour plus the geometry
+    return np.hstack([db.images.reshape(len(db), -1, 3).mean(1) / 10.0, db.geometry])
+
+
+def test_synthesise_holds_out_the_target_sequence(random_db):
+    X = _features(random_db)
+    path = synthesise(random_db, X, "seq001", selector="viterbi", exclude_os=[2])
+    n = len(random_db.sequence_indices(1))
+    assert len(path) == n and path.selector == "viterbi"
+    assert not np.isin(random_db.os[path.indices], [1, 2]).any()
+    assert path.info["target_os"] == 1 and path.info["exclude_os"] == [1, 2]
+    # the phones of the chosen samples follow the targets (all phones have samples)
+    own = random_db.phone[random_db.sequence_indices(1)]
+    assert np.array_equal(random_db.phone[path.indices], own)
+
+
+def test_synthesise_with_own_frames_is_at_most_the_recording_cost(random_db):
+    X = _features(random_db)
+    path = synthesise(random_db, X, 1, allow_own=True)
+    from toolkit.lattice import Lattice
+    from toolkit.targets import targets_from_alignment
+
+    t = targets_from_alignment(random_db.alignment(1), random_db.fps, random_db.inventory,
+                               n_frames=len(random_db.sequence_indices(1)))
+    lat = Lattice.from_database(random_db, X, t)
+    own = lat.path_costs(lat.positions_of(random_db.sequence_indices(1)))
+    assert path.total <= own["total"] + 1e-6
+    assert own["g"].sum() == 0.0  # the recording itself is one natural run
+
+
+def test_synthesise_targets_selector_instance_and_errors(random_db):
+    from toolkit.targets import targets_from_phones
+
+    X = _features(random_db)
+    t = targets_from_phones(["SIL", "M", "AA", "SIL"], [0.1, 0.1, 0.2, 0.1], random_db.fps,
+                            random_db.inventory)
+    p = synthesise(random_db, X, targets=t, selector=BeamSelector(width=3),
+                   params={"max_candidates": 5})
+    assert len(p) == len(t) and p.selector == "beam"
+    assert max(p.info["n_candidates"]) == 5
+    with pytest.raises(PluginError, match="unknown selector 'nope'"):
+        synthesise(random_db, X, 0, selector="nope")
+    with pytest.raises(ValueError, match="exactly one"):
+        synthesise(random_db, X, 0, targets=t)
+
+
+# --- CLI --------------------------------------------------------------------------------
+def test_select_command_prints_runs_and_costs(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("toolkit.features")
+    from toolkit.cli import main
+    from toolkit.testing import random_database
+
+    db = random_database(n_sequences=4, frames=30)
+    path = tmp_path / "db.h5"
+    db.save(path)
+    params = tmp_path / "p.toml"
+    params.write_text("[costs]\nalpha_c = 2.0\n")
+    rc = main(["select", "--db", str(path), "--sequence", "seq002", "--features", "pca",
+               "--selector", "viterbi", "--params-file", str(params), "--max-candidates", "8"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "seq002 (held out)" in out and "alpha_c 2" in out
+    assert "total" in out and "real time" in out
+    assert "seq002 " not in out.split("\n", 2)[2]  # no run comes from the held-out sequence
+    params.write_text("[costs]\np = 1\n")
+    rc = main(["select", "--db", str(path), "--sequence", "seq002", "--features", "pca",
+               "--params-file", str(params)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "p.toml" in err and "p=1" in err
