@@ -1,0 +1,206 @@
+"""Text to video, end to end: the video decodes, lasts as long as the speech, and the mouth
+closes on /p b m/ and opens on /aa/."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.errors import ConfigError, ToolkitError
+
+TEXT = "Bob and Pam bought a mop. Papa, mama, Bob."
+
+
+@pytest.fixture(scope="module")
+def small_db(tmp_path_factory):
+    """A half-minute built-in speaker with 32x32 mouths and background frames."""
+    from toolkit.database import load_database
+    from toolkit.speaker import make_corpus
+
+    path = tmp_path_factory.mktemp("animate") / "small.h5"
+    make_corpus(path, minutes=0.5, size=32, seed=0)
+    return load_database(path)
+
+
+@pytest.fixture(scope="module")
+def result(small_db, tmp_path_factory):
+    from toolkit.animate import animate
+
+    out = tmp_path_factory.mktemp("video")
+    return animate(TEXT, out / "demo.mp4", db=small_db, features="pca",
+                   strip=out / "strip.png", progress=False)
+
+
+@pytest.fixture(scope="module")
+def decoded(result):
+    from toolkit.video import read_mp4
+
+    return read_mp4(result["out"])
+
+
+def test_video_decodes_and_frame_count_is_duration_times_fps(result, decoded, small_db):
+    fps = small_db.fps
+    assert decoded["fps"] == pytest.approx(fps)
+    assert decoded["n_frames"] == result["frames"] == len(result["indices"])
+    assert decoded["n_frames"] == round(result["audio_duration"] * fps)
+    assert decoded["video_codec"] == "h264"
+    bg = small_db.background
+    assert decoded["frames"].shape[1:3] == (bg.shape[1] + bg.shape[1] % 2,
+                                           bg.shape[2] + bg.shape[2] % 2)
+
+
+def test_audio_length_matches_video_length_within_one_frame(result, decoded, small_db):
+    audio_s = len(decoded["audio"]) / decoded["sample_rate"]
+    assert abs(audio_s - decoded["duration"]) < 1.0 / small_db.fps
+    assert abs(result["audio_duration"] - decoded["duration"]) < 1.0 / small_db.fps
+    assert decoded["audio_start"] == pytest.approx(0.0, abs=1e-3)
+    assert np.abs(decoded["audio"]).max() > 0.05  # it is speech, not silence
+
+
+def test_mouth_is_closed_on_bilabials_and_open_on_aa(result, small_db):
+    height = small_db.geometry[np.asarray(result["indices"]), 0]
+    labels = np.asarray(result["frame_phones"])
+    closed = height[np.isin(labels, ["P", "B", "M"])]
+    open_ = height[labels == "AA"]
+    assert len(closed) >= 5 and len(open_) >= 5
+    # the speaker's own range: closed lips near its smallest heights, /aa/ near its largest
+    lo, hi = np.percentile(small_db.geometry[:, 0], [5, 95])
+    assert np.median(closed) < lo + 0.25 * (hi - lo)
+    assert np.median(open_) > lo + 0.5 * (hi - lo)
+    assert np.median(closed) < 0.5 * np.median(open_)
+
+
+def test_selected_samples_carry_the_target_phone(result, small_db):
+    sel = small_db.phones[np.asarray(result["indices"])]
+    labels = np.asarray(result["frame_phones"])
+    present = np.isin(labels, list(set(small_db.phones)))
+    assert (sel[present] == labels[present]).all()
+
+
+def test_blended_region_has_no_hard_edge_in_the_video(result, small_db):
+    """Across the mask border the difference to the face changes gently, without a step."""
+    import cv2
+
+    from toolkit.render import background_index, feather_mask, mouth_transform, render_frames
+
+    idx = np.asarray(result["indices"])
+    frames = render_frames(small_db, idx)
+    h, w = small_db.image_shape[:2]
+    mask = feather_mask(h, w)
+    H, W = frames.shape[1:3]
+
+    def border_jump(fr):
+        worst = 0.0
+        for k in range(0, len(fr), 7):
+            b = int(background_index(k, len(small_db.background)))
+            M = mouth_transform(small_db.background_mouth[b], (h, w))
+            alpha = cv2.warpAffine(mask, M, (W, H), flags=cv2.INTER_LINEAR)
+            ring = (alpha > 0.02) & (alpha < 0.98)
+            diff = fr[k].astype(float) - small_db.background[b].astype(float)
+            gy, gx = np.gradient(diff.mean(axis=2))
+            worst = max(worst, float(np.hypot(gx, gy)[ring].max()))
+        return worst
+
+    soft = border_jump(frames)
+    hard = border_jump(render_frames(small_db, idx, feather=0.02, match_colour=False))
+    # a hard mask makes a step of the face/sample difference at the rim (about 90 grey
+    # levels per pixel with this speaker); the feathered one spreads it over ~8 pixels, so
+    # what is left on the ring is the mouth's own content (lips, shading)
+    assert soft < 0.5 * hard
+    assert soft < 50.0
+
+
+def test_strip_is_written_with_labelled_frames(result):
+    import cv2
+
+    img = cv2.imread(result["strip"])
+    assert img is not None
+    shown = result["strip_frames"]
+    assert 2 <= len(shown) <= 12 and shown[0] == 0 and shown[-1] == result["frames"] - 1
+    # text in the label band: dark pixels under each tile
+    band = img[-40:]
+    assert (band < 100).any()
+
+
+def test_no_db_uses_the_cached_builtin_speaker(small_db, tmp_path, monkeypatch):
+    import toolkit.builtin
+    from toolkit.animate import animate
+
+    calls = []
+
+    def fake_builtin(*a, **k):
+        calls.append(a)
+        return small_db
+
+    monkeypatch.setattr(toolkit.builtin, "builtin_database", fake_builtin)
+    s = animate("mama", tmp_path / "m.mp4", features="pca", progress=False)
+    assert calls and s["synthetic"] and (tmp_path / "m.mp4").exists()
+
+
+@pytest.mark.parametrize("text, message", [("", "nothing to say"),
+                                           (" . , ", "no pronounceable words")])
+def test_bad_text_is_a_clear_error_and_writes_nothing(small_db, tmp_path, text, message):
+    from toolkit.animate import animate
+
+    with pytest.raises(ToolkitError, match=message):
+        animate(text, tmp_path / "x.mp4", db=small_db, features="pca", progress=False)
+    assert not (tmp_path / "x.mp4").exists()
+
+
+def test_unknown_selector_lists_the_installed_ones(small_db, tmp_path):
+    from toolkit.animate import animate
+
+    with pytest.raises(ToolkitError, match="viterbi"):
+        animate("mama", tmp_path / "x.mp4", db=small_db, selector="nosuch", progress=False)
+
+
+def test_animate_command(small_db, tmp_path, capsys):
+    from toolkit.cli import main
+
+    out = tmp_path / "c.mp4"
+    rc = main(["animate", "--text", "Pam bought a map", "--out", str(out), "--db",
+               small_db.path, "--features", "pca", "--strip", str(tmp_path / "s.png")])
+    printed = capsys.readouterr().out
+    assert rc == 0, printed
+    assert out.exists() and (tmp_path / "s.png").exists()
+    assert "frames at 25 fps" in printed and "real time" in printed
+    assert main(["animate", "--text", "", "--out", str(out), "--db", small_db.path]) == 2
+    assert "nothing to say" in capsys.readouterr().err
+
+
+# --- cost parameters -------------------------------------------------------------------
+def test_params_from_a_costs_table_or_top_level_keys(tmp_path):
+    from toolkit.animate import load_params
+    from toolkit.costs import CostParams
+
+    assert load_params(None) == CostParams()
+    p = tmp_path / "trained.toml"
+    p.write_text("[costs]\nalpha_t = 1.0\nalpha_c = 2.5\nmax_candidates = 0\n")
+    assert load_params(p).alpha_c == 2.5 and load_params(p).max_candidates is None
+    q = tmp_path / "flat.toml"
+    q.write_text('note = "from a notebook"\nalpha_c = 0.5\np = 4\n')
+    assert (load_params(q).alpha_c, load_params(q).p) == (0.5, 4)
+    assert load_params({"n": 3}).n == 3
+
+
+def test_bad_params_files_name_the_file_and_the_problem(tmp_path):
+    from toolkit.animate import load_params
+
+    with pytest.raises(ConfigError, match="no such parameter file"):
+        load_params(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[costs\n")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        load_params(bad)
+    unk = tmp_path / "unk.toml"
+    unk.write_text("[costs]\nalpha = 1\n")
+    with pytest.raises(ConfigError, match="unk.toml: unknown cost parameter 'alpha'"):
+        load_params(unk)
+    none = tmp_path / "none.toml"
+    none.write_text("title = 'x'\n")
+    with pytest.raises(ConfigError, match="no cost parameters found"):
+        load_params(none)
+    rng = tmp_path / "range.toml"
+    rng.write_text("[costs]\np = 1\n")
+    with pytest.raises(ConfigError, match="p=1 is out of range"):
+        load_params(rng)
