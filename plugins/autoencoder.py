@@ -1,0 +1,258 @@
+"""The ``autoencoder`` feature space: the bottleneck of a small convolutional autoencoder (torch, CPU).
+
+The images are averaged down to ``image_size`` pixels (mouth shape lives in the low
+frequencies, and it makes training four times cheaper at 64 -> 32), the mean image is
+subtracted, and a three-layer strided-convolution encoder maps them to ``n_components``
+numbers; a mirrored decoder is trained to reconstruct them (mean squared error, Adam).
+
+Determinism: the fit runs under ``torch.use_deterministic_algorithms(True)``, a fixed
+thread count and a seeded RNG forked from the global one, and restores all three
+afterwards, so the same ``random_state`` and ``n_threads`` on the same machine give the
+same features, and the caller's torch settings are untouched.
+
+The trained weights save and load with ``torch.save`` / ``torch.load(weights_only=True)``
+(:meth:`AutoencoderFeatures.save_weights`, :meth:`AutoencoderFeatures.load_weights`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+
+import numpy as np
+
+from toolkit.features import FeatureExtractor
+
+WEIGHTS_FORMAT = 1
+
+
+def _import_torch():
+    try:
+        import torch
+    except ImportError as e:
+        from toolkit.errors import MissingDependencyError
+
+        raise MissingDependencyError("torch", "torch", "the 'autoencoder' feature space") from e
+    return torch
+
+
+def build_networks(n_components: int, channels, image_size: int):
+    """Encoder and decoder as ``torch.nn.Sequential`` (picklable: no custom classes).
+
+    Parameters
+    ----------
+    n_components : int
+        Bottleneck width.
+    channels : sequence of 3 int
+        Feature maps after each of the three stride-2 convolutions.
+    image_size : int
+        Input height and width, a multiple of 8.
+
+    Returns
+    -------
+    encoder : maps (n, 3, s, s) to (n, n_components)
+    decoder : maps (n, n_components) to (n, 3, s, s)
+    """
+    torch = _import_torch()
+    nn = torch.nn
+    c1, c2, c3 = (int(c) for c in channels)
+    side = image_size // 8
+    flat = c3 * side * side
+    encoder = nn.Sequential(
+        nn.Conv2d(3, c1, 4, stride=2, padding=1), nn.ReLU(),
+        nn.Conv2d(c1, c2, 4, stride=2, padding=1), nn.ReLU(),
+        nn.Conv2d(c2, c3, 4, stride=2, padding=1), nn.ReLU(),
+        nn.Flatten(), nn.Linear(flat, n_components),
+    )
+    decoder = nn.Sequential(
+        nn.Linear(n_components, flat), nn.ReLU(), nn.Unflatten(1, (c3, side, side)),
+        nn.ConvTranspose2d(c3, c2, 4, stride=2, padding=1), nn.ReLU(),
+        nn.ConvTranspose2d(c2, c1, 4, stride=2, padding=1), nn.ReLU(),
+        nn.ConvTranspose2d(c1, 3, 4, stride=2, padding=1),
+    )
+    return encoder, decoder
+
+
+@contextlib.contextmanager
+def _reproducible(torch, seed: int, threads: int):
+    """Deterministic kernels, a fixed thread count and a private seed; all restored after."""
+    was_det = torch.are_deterministic_algorithms_enabled()
+    was_threads = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torch.use_deterministic_algorithms(True)
+        torch.set_num_threads(threads)
+        try:
+            yield
+        finally:
+            torch.use_deterministic_algorithms(was_det)
+            torch.set_num_threads(was_threads)
+
+
+class AutoencoderFeatures(FeatureExtractor):
+    """Bottleneck coordinates of a convolutional autoencoder trained on the images.
+
+    Parameters
+    ----------
+    n_components : int, default 12
+        Bottleneck width.
+    image_size : int, default 32
+        Images are area-averaged to this size first (a multiple of 8).
+    channels : tuple of 3 int, default (8, 16, 32)
+        Small on purpose: 20000 images x 10 epochs must train in under a minute on one
+        CPU core.
+    epochs : int, default 10
+    batch_size : int, default 128
+    learning_rate : float, default 2e-3
+    n_threads : int, default 1
+        torch threads during fit and transform. Part of what makes a result reproducible;
+        one thread is also the fastest on a shared machine (two threads on two busy cores
+        measured 4 to 15 times slower here).
+    random_state : int, default 0
+
+    Attributes
+    ----------
+    encoder_, decoder_ : torch.nn.Sequential
+    mean_ : ndarray of shape (3, image_size, image_size), float32
+        Mean training image, subtracted before encoding.
+    loss_curve_ : list of float
+        Mean training loss per epoch.
+    """
+
+    name = "autoencoder"
+    version = "1"
+
+    def __init__(self, n_components=12, image_size=32, channels=(8, 16, 32), epochs=10,
+                 batch_size=128, learning_rate=2e-3, n_threads=1, random_state=0):
+        self.n_components = n_components
+        self.image_size = image_size
+        self.channels = channels
+        self.epochs = epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.n_threads = n_threads
+        self.random_state = random_state
+
+    def _threads(self) -> int:
+        return max(1, int(self.n_threads or 1))
+
+    def _prepare(self, torch, images):
+        """uint8 (n, h, w, 3) -> float32 tensor (n, 3, s, s) in [0, 1], resized by area."""
+        x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
+        out = []
+        size = int(self.image_size)
+        for start in range(0, len(x), 1024):  # bounds the float copy of the full-size images
+            part = x[start:start + 1024].float().div_(255.0)
+            if part.shape[-2:] != (size, size):
+                part = torch.nn.functional.interpolate(part, size=(size, size), mode="area")
+            out.append(part)
+        return torch.cat(out).contiguous()
+
+    def _fit(self, images):
+        torch = _import_torch()
+        size = int(self.image_size)
+        if size < 8 or size % 8:
+            raise ValueError(f"image_size must be a positive multiple of 8, got {size}")
+        if len(tuple(self.channels)) != 3:
+            raise ValueError(f"channels must give 3 layer widths, got {self.channels!r}")
+        from toolkit.progress import progress
+
+        seed = self._rng_seed()
+        with _reproducible(torch, seed, self._threads()):
+            x = self._prepare(torch, images)
+            mean = x.mean(dim=0, keepdim=True)
+            x -= mean
+            encoder, decoder = build_networks(int(self.n_components), self.channels, size)
+            params = list(encoder.parameters()) + list(decoder.parameters())
+            opt = torch.optim.Adam(params, lr=float(self.learning_rate))
+            gen = torch.Generator().manual_seed(seed)
+            bs = max(1, int(self.batch_size))
+            self.loss_curve_ = []
+            for _ in progress(range(int(self.epochs)), desc="autoencoder epochs", unit="epoch"):
+                order = torch.randperm(len(x), generator=gen)
+                total = 0.0
+                for start in range(0, len(x), bs):
+                    batch = x[order[start:start + bs]]
+                    opt.zero_grad(set_to_none=True)
+                    loss = torch.nn.functional.mse_loss(decoder(encoder(batch)), batch)
+                    loss.backward()
+                    opt.step()
+                    total += loss.detach().item() * len(batch)
+                self.loss_curve_.append(total / len(x))
+        encoder.eval()
+        decoder.eval()
+        self.encoder_, self.decoder_ = encoder, decoder
+        self.mean_ = mean[0].numpy().copy()
+        return self
+
+    def _transform(self, images):
+        torch = _import_torch()
+        with _reproducible(torch, 0, self._threads()), torch.no_grad():
+            x = self._prepare(torch, images) - torch.from_numpy(self.mean_)[None]
+            return torch.cat([self.encoder_(x[s:s + 1024])
+                              for s in range(0, len(x), 1024)]).double().numpy()
+
+    def reconstruct(self, images) -> np.ndarray:
+        """Decoded images (for looking at what the bottleneck keeps).
+
+        Returns
+        -------
+        ndarray of shape (n, image_size, image_size, 3), uint8
+        """
+        torch = _import_torch()
+        z = torch.from_numpy(self.transform(images)).float()
+        with torch.no_grad():
+            y = self.decoder_(z) + torch.from_numpy(self.mean_)[None]
+        return (y.clamp(0, 1) * 255).round().byte().permute(0, 2, 3, 1).numpy()
+
+    # --- weights ----------------------------------------------------------------------
+    def save_weights(self, path) -> None:
+        """Write the trained networks with ``torch.save`` (loadable with ``weights_only``).
+
+        The file holds only tensors, strings and numbers: the state dicts, the mean image,
+        the image shape and the hyperparameters as JSON.
+        """
+        torch = _import_torch()
+        self._check_fitted()
+        from toolkit._io import atomic_path
+
+        blob = {
+            "format": WEIGHTS_FORMAT, "plugin": self.name, "version": self.version,
+            "params": json.dumps(self.get_params(deep=False), default=list),
+            "image_shape": list(self.image_shape_),
+            "mean": torch.from_numpy(self.mean_),
+            "encoder": self.encoder_.state_dict(), "decoder": self.decoder_.state_dict(),
+            "loss_curve": list(self.loss_curve_),
+        }
+        with atomic_path(path, suffix=".pt.tmp") as tmp:
+            torch.save(blob, tmp)
+
+    @classmethod
+    def load_weights(cls, path) -> "AutoencoderFeatures":
+        """A fitted extractor from a file written by :meth:`save_weights`.
+
+        Uses ``torch.load(weights_only=True)``: nothing in the file is executed.
+        """
+        torch = _import_torch()
+        from toolkit.errors import PluginError
+
+        blob = torch.load(path, weights_only=True)
+        if not isinstance(blob, dict) or blob.get("plugin") != cls.name:
+            raise PluginError(f"{path}: not an autoencoder weights file written by "
+                              "AutoencoderFeatures.save_weights")
+        if blob.get("format") != WEIGHTS_FORMAT:
+            raise PluginError(f"{path}: weights format {blob.get('format')}, this version "
+                              f"reads {WEIGHTS_FORMAT}; refit and save again")
+        params = json.loads(blob["params"])
+        params["channels"] = tuple(params["channels"])
+        self = cls(**params)
+        self.encoder_, self.decoder_ = build_networks(int(self.n_components), self.channels,
+                                                      int(self.image_size))
+        self.encoder_.load_state_dict(blob["encoder"])
+        self.decoder_.load_state_dict(blob["decoder"])
+        self.encoder_.eval()
+        self.decoder_.eval()
+        self.mean_ = blob["mean"].numpy().copy()
+        self.image_shape_ = tuple(int(v) for v in blob["image_shape"])
+        self.loss_curve_ = list(blob["loss_curve"])
+        return self

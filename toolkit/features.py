@@ -1,0 +1,493 @@
+"""Feature spaces: the extractor contract, and fitted spaces scaled to natural frame steps.
+
+Two things live here:
+
+* :class:`FeatureExtractor`, the base class of feature-space plugins (scikit-learn
+  transformer conventions, see DESIGN.md "Contracts"). Plugins need not inherit from it,
+  but it gives them parameter handling, image validation and chunked transforms for free.
+* :func:`fit_feature_space`, which fits a plugin on the training sequences of a database,
+  transforms every sample (held-out test sequences out of sample), joins the mouth geometry
+  and scales the result so that the median distance between consecutive recorded frames is
+  1 (SYSTEM.md section 3). The result, a :class:`FeatureSpace`, is cached on disk.
+
+The join of extractor output and geometry (a decision SYSTEM.md leaves open): the extractor
+block and the geometry block are *each* scaled to a median consecutive step of 1, then
+concatenated, and the whole vector is rescaled to a median step of 1. So neither block can
+swamp the other whatever its units (LLE coordinates are ~1e-2, PCA coordinates are in pixel
+units, geometry is in pixels), and the distances the costs add up stay in natural frame
+steps.
+
+Importing this module imports numpy and scikit-learn's base classes only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.exceptions import NotFittedError
+
+from toolkit.errors import ToolkitError
+
+__all__ = [
+    "FeatureExtractor",
+    "FeatureSpace",
+    "NotFittedError",
+    "check_images",
+    "consecutive_pairs",
+    "fit_feature_space",
+    "median_step",
+    "CACHE_FORMAT",
+]
+
+#: Bumped whenever the cached file layout or the scaling rule changes (part of the key).
+CACHE_FORMAT = 1
+
+
+def check_images(images, *, what: str = "images") -> np.ndarray:
+    """Check that ``images`` is a uint8 array of shape (n_samples, h, w, 3) and return it.
+
+    Parameters
+    ----------
+    images : array-like of shape (n_samples, height, width, 3), uint8
+
+    Returns
+    -------
+    images : ndarray of shape (n_samples, height, width, 3), uint8
+
+    Raises
+    ------
+    ValueError
+        naming the shape or dtype that was given and what is expected.
+    """
+    arr = np.asarray(images)
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise ValueError(
+            f"{what} must be an array of shape (n_samples, height, width, 3) (RGB), got shape "
+            f"{arr.shape}; a single image needs a leading axis: images[None]"
+        )
+    if arr.dtype != np.uint8:
+        raise ValueError(
+            f"{what} must be uint8 (0..255), got dtype {arr.dtype}; convert with "
+            "np.clip(x, 0, 255).astype(np.uint8)"
+        )
+    if arr.shape[0] == 0:
+        raise ValueError(f"{what} is empty (0 samples); at least one image is needed")
+    return arr
+
+
+class FeatureExtractor(TransformerMixin, BaseEstimator):
+    """Base class of feature-space plugins: images in, ``n_components`` coordinates out.
+
+    Subclasses set the class attributes ``name`` (the entry-point name, lower case) and
+    ``version``, declare their hyperparameters as keyword arguments of ``__init__`` stored
+    unchanged, and implement ``_fit(images)`` (set attributes ending in ``_``, return
+    ``self``) and ``_transform(images)`` (return ``(n, n_components)`` floats). The base
+    validates the images, checks fitting, transforms in chunks and records ``image_shape_``.
+
+    Attributes
+    ----------
+    image_shape_ : tuple of int
+        ``(height, width, 3)`` of the images seen in ``fit``; ``transform`` requires it.
+    """
+
+    #: Entry-point name (what users type); subclasses must override.
+    name: str = ""
+    #: Plugin version; part of the feature-space cache key, bump it when results change.
+    version: str = "0"
+    #: Images per chunk in ``transform`` (bounds the memory of the float copies).
+    transform_chunk: int = 2048
+
+    # --- the public API ---------------------------------------------------------------
+    def fit(self, images, y=None):
+        """Learn the feature space from ``images``.
+
+        Parameters
+        ----------
+        images : ndarray of shape (n_samples, h, w, 3), uint8
+        y : ignored
+
+        Returns
+        -------
+        self
+        """
+        images = check_images(images)
+        self._fit(images)
+        self.image_shape_ = tuple(images.shape[1:])
+        return self
+
+    def transform(self, images) -> np.ndarray:
+        """Coordinates of ``images`` in the fitted space (out of sample where they are new).
+
+        Parameters
+        ----------
+        images : ndarray of shape (n_samples, h, w, 3), uint8
+            Same ``(h, w, 3)`` as in ``fit``.
+
+        Returns
+        -------
+        features : ndarray of shape (n_samples, n_components), float64
+        """
+        self._check_fitted()
+        images = check_images(images)
+        if tuple(images.shape[1:]) != self.image_shape_:
+            raise ValueError(
+                f"{type(self).__name__} was fitted on images of shape {self.image_shape_} "
+                f"but transform got {tuple(images.shape[1:])}; resize them or refit"
+            )
+        step = max(1, int(self.transform_chunk))
+        parts = [np.asarray(self._transform(images[i:i + step]), dtype=np.float64)
+                 for i in range(0, len(images), step)]
+        return np.concatenate(parts, axis=0)
+
+    def fit_transform(self, images, y=None, **fit_params) -> np.ndarray:
+        """``fit(images)`` then the coordinates of the training images.
+
+        Subclasses whose training coordinates come out of the fit itself (LLE, UMAP)
+        override this to return them instead of re-mapping the training images.
+
+        Returns
+        -------
+        features : ndarray of shape (n_samples, n_components), float64
+        """
+        return self.fit(images).transform(images)
+
+    def get_feature_names_out(self, input_features=None):
+        """``['<name>0', '<name>1', ...]``, one per output coordinate."""
+        self._check_fitted()
+        n = int(getattr(self, "n_components", 0))
+        return np.asarray([f"{self.name}{i}" for i in range(n)], dtype=object)
+
+    # --- for subclasses ---------------------------------------------------------------
+    def _fit(self, images):  # pragma: no cover - abstract
+        raise NotImplementedError(f"{type(self).__name__} must implement _fit(images)")
+
+    def _transform(self, images):  # pragma: no cover - abstract
+        raise NotImplementedError(f"{type(self).__name__} must implement _transform(images)")
+
+    def _check_fitted(self):
+        if not hasattr(self, "image_shape_"):
+            raise NotFittedError(
+                f"this {type(self).__name__} ('{self.name}') is not fitted yet; call "
+                "fit(images) before transform(images)"
+            )
+
+    def __sklearn_is_fitted__(self):
+        return hasattr(self, "image_shape_")
+
+    def _rng_seed(self) -> int:
+        """An int seed from ``random_state`` (None means 0: results are reproducible)."""
+        rs = getattr(self, "random_state", None)
+        if rs is None:
+            return 0
+        if isinstance(rs, np.random.RandomState):
+            return int(rs.randint(0, 2**31 - 1))
+        return int(rs)
+
+
+# --------------------------------------------------------------------------------------
+# scaling to natural frame steps
+
+
+def consecutive_pairs(os_, fn, mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(i, j)`` of consecutive recorded frames: same ``os``, ``fn[j] = fn[i] + 1``.
+
+    Parameters
+    ----------
+    os_, fn : ndarray of shape (n_samples,), int
+    mask : ndarray of shape (n_samples,), bool, optional
+        Only samples where ``mask`` is true take part.
+
+    Returns
+    -------
+    i, j : ndarray of shape (n_pairs,), int
+    """
+    os_ = np.asarray(os_)
+    fn = np.asarray(fn)
+    idx = np.arange(len(os_)) if mask is None else np.flatnonzero(mask)
+    order = idx[np.lexsort((fn[idx], os_[idx]))]
+    a, b = order[:-1], order[1:]
+    keep = (os_[a] == os_[b]) & (fn[b] - fn[a] == 1)
+    return a[keep], b[keep]
+
+
+def median_step(x, i, j, *, what: str = "features") -> float:
+    """Median Euclidean distance between rows ``x[i]`` and ``x[j]``.
+
+    A zero median (more than half the steps are exact repeats) falls back to the mean of
+    the non-zero steps, with a warning; no motion at all gives 1.0 (nothing to scale).
+    """
+    if len(i) == 0:
+        raise ToolkitError(
+            f"cannot scale {what}: the training samples contain no consecutive frames (same "
+            "os, fn differing by 1); the database needs recorded sequences, not single frames"
+        )
+    d = np.linalg.norm(np.asarray(x, dtype=np.float64)[i] - np.asarray(x, dtype=np.float64)[j],
+                       axis=1)
+    med = float(np.median(d))
+    if med > 0 and np.isfinite(med):
+        return med
+    nz = d[d > 0]
+    if nz.size == 0:
+        warnings.warn(f"{what} do not change between any consecutive frames; not scaled",
+                      RuntimeWarning, stacklevel=2)
+        return 1.0
+    warnings.warn(f"{what}: more than half the consecutive frames are identical; scaling by "
+                  "the mean non-zero step instead of the median", RuntimeWarning, stacklevel=2)
+    return float(nz.mean())
+
+
+@dataclass(eq=False)
+class FeatureSpace:
+    """A fitted feature space: one scaled feature vector per database sample.
+
+    Attributes
+    ----------
+    name : str
+        Plugin (entry-point) name.
+    params : dict
+        All hyperparameters of the extractor, defaults included.
+    plugin_version : str
+    features : ndarray of shape (n_samples, d), float64
+        Scaled features, rows aligned with the database samples; ``d = n_components + 2``
+        (extractor coordinates, then mouth height and width).
+    column_names : list of str, length d
+    train_mask : ndarray of shape (n_samples,), bool
+        Samples the extractor was fitted on (the others were transformed out of sample).
+    scale_extractor, scale_geometry, scale_total : float
+        Median consecutive steps used: ``features = concat(E / scale_extractor,
+        G / scale_geometry) / scale_total``.
+    fit_seconds : float
+        Time of the fit and transform when the space was first computed.
+    cache_hit : bool
+        True when this object came from the on-disk cache.
+    extractor : FeatureExtractor
+        The fitted extractor (needed by :meth:`transform`).
+    db_hash : str
+        ``content_hash`` of the database it was fitted on.
+    exclude_os : tuple of int
+        Held-out sequences.
+    cache_path : str or None
+    """
+
+    name: str
+    params: dict
+    plugin_version: str
+    features: np.ndarray
+    column_names: list
+    train_mask: np.ndarray
+    scale_extractor: float
+    scale_geometry: float
+    scale_total: float
+    fit_seconds: float
+    extractor: object = field(repr=False)
+    db_hash: str = ""
+    exclude_os: tuple = ()
+    cache_hit: bool = False
+    cache_path: str | None = None
+
+    @property
+    def dim(self) -> int:
+        return int(self.features.shape[1])
+
+    @property
+    def n_components(self) -> int:
+        """Number of extractor coordinates (``dim - 2``)."""
+        return self.dim - 2
+
+    def scale(self, extracted, geometry) -> np.ndarray:
+        """Apply the stored scaling to raw extractor output and geometry.
+
+        Parameters
+        ----------
+        extracted : ndarray of shape (n, n_components)
+        geometry : ndarray of shape (n, 2)
+            Mouth height and width in pixels.
+
+        Returns
+        -------
+        features : ndarray of shape (n, n_components + 2), float64
+        """
+        extracted = np.asarray(extracted, dtype=np.float64)
+        geometry = np.asarray(geometry, dtype=np.float64)
+        if geometry.ndim != 2 or geometry.shape != (len(extracted), 2):
+            raise ValueError(
+                f"geometry must have shape ({len(extracted)}, 2) (mouth height, width per "
+                f"image), got {geometry.shape}"
+            )
+        joined = np.concatenate([extracted / self.scale_extractor,
+                                 geometry / self.scale_geometry], axis=1)
+        return joined / self.scale_total
+
+    def transform(self, images, geometry) -> np.ndarray:
+        """Scaled features of new images (ingested, or held out), with their geometry.
+
+        Parameters
+        ----------
+        images : ndarray of shape (n, h, w, 3), uint8
+        geometry : ndarray of shape (n, 2)
+
+        Returns
+        -------
+        features : ndarray of shape (n, d), float64
+        """
+        return self.scale(self.extractor.transform(images), geometry)
+
+
+# --------------------------------------------------------------------------------------
+# fitting and caching
+
+
+def _jsonable(params: dict) -> str:
+    return json.dumps(params, sort_keys=True, default=repr)
+
+
+def cache_key(db_hash: str, name: str, version: str, params: dict, exclude_os) -> str:
+    """SHA-256 of everything a fitted space depends on."""
+    blob = json.dumps({"format": CACHE_FORMAT, "db": db_hash, "plugin": name,
+                       "version": str(version), "params": _jsonable(params),
+                       "exclude_os": sorted(int(o) for o in exclude_os)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _default_cache_dir() -> Path:
+    from toolkit.commands._common import cache_dir
+
+    return cache_dir() / "features"
+
+
+def _load_cached(path: Path, key: str):
+    if not path.exists():
+        return None
+    try:
+        with open(path, "rb") as f:
+            stored_key, space = pickle.load(f)
+        if stored_key != key or not isinstance(space, FeatureSpace):
+            raise ValueError("key or type mismatch")
+        return space
+    except Exception as e:  # noqa: BLE001 - a bad cache file must never stop a run
+        warnings.warn(f"ignoring unreadable feature-space cache file {path} "
+                      f"({type(e).__name__}: {e}); refitting", RuntimeWarning, stacklevel=3)
+        return None
+
+
+def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(),
+                      cache_dir=None, progress=None, use_cache: bool = True) -> FeatureSpace:
+    """Fit feature plugin ``name`` on a database and return its scaled feature space.
+
+    The extractor is fitted on the samples whose sequence is not in ``exclude_os`` (the
+    held-out test sequences), and every sample is transformed: the training ones by the fit
+    itself (``fit_transform``), the held-out ones out of sample. The geometry is joined and
+    the result scaled to natural frame steps (see the module docstring). Only training
+    samples decide the scale.
+
+    Parameters
+    ----------
+    db : toolkit.database.Database
+    name : str
+        Entry-point name of a feature plugin (``toolkit plugins`` lists them).
+    params : dict, optional
+        Keyword arguments of the plugin's constructor; unknown keys raise ConfigError.
+    exclude_os : iterable of int
+        Sequences (``os`` numbers) the extractor must not see.
+    cache_dir : path, optional
+        Default: ``$TOOLKIT_CACHE/features``.
+    progress : bool or None
+        Show a progress bar over the stages (None: only on a terminal).
+    use_cache : bool
+        False: neither read nor write the cache.
+
+    Returns
+    -------
+    FeatureSpace
+        ``features`` has shape (len(db), n_components + 2).
+    """
+    from toolkit.errors import ConfigError
+    from toolkit.progress import progress as bar
+    from toolkit.registry import get_feature_extractor
+
+    cls = get_feature_extractor(name)
+    params = dict(params or {})
+    try:
+        extractor = cls(**params)
+    except TypeError as e:
+        import inspect
+
+        allowed = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+        raise ConfigError(
+            f"bad parameters for feature space {name!r}: {e}; its parameters are "
+            f"{', '.join(allowed) or 'none'}"
+        ) from None
+    full_params = extractor.get_params(deep=False)
+    version = str(getattr(cls, "version", "unknown"))
+    exclude = tuple(sorted({int(o) for o in exclude_os}))
+    unknown = [o for o in exclude if not 0 <= o < max(db.n_sequences, int(db.os.max()) + 1)]
+    if unknown:
+        raise ConfigError(f"exclude_os names sequences {unknown} that the database "
+                          f"{db.path or '(in memory)'} does not have")
+    train = ~np.isin(db.os, exclude)
+    if not train.any():
+        raise ConfigError("exclude_os leaves no training samples to fit the feature space on")
+
+    key = cache_key(db.content_hash, name, version, full_params, exclude)
+    path = None
+    if use_cache:
+        folder = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
+        path = folder / f"{name}-{key[:24]}.pkl"
+        space = _load_cached(path, key)
+        if space is not None:
+            space.cache_hit = True
+            space.cache_path = str(path)
+            return space
+
+    stages = bar(total=2, desc=f"features {name}: fit", disable=None if progress is None
+                 else not progress, unit="stage")
+    t0 = time.perf_counter()
+    extracted = np.empty((len(db), int(full_params.get("n_components", 0)) or 0), np.float64)
+    train_idx = np.flatnonzero(train)
+    e_train = np.asarray(extractor.fit_transform(db.images[train_idx]), dtype=np.float64)
+    stages.update(1)
+    stages.set_description(f"features {name}: transform held-out")
+    if extracted.shape[1] != e_train.shape[1]:
+        extracted = np.empty((len(db), e_train.shape[1]), np.float64)
+    extracted[train_idx] = e_train
+    test_idx = np.flatnonzero(~train)
+    if test_idx.size:
+        extracted[test_idx] = extractor.transform(db.images[test_idx])
+    stages.update(1)
+    stages.close()
+    if not np.all(np.isfinite(extracted)):
+        raise ToolkitError(f"feature space {name!r} produced non-finite values; "
+                           "check the plugin or its parameters")
+
+    i, j = consecutive_pairs(db.os, db.fn, train)
+    geometry = np.asarray(db.geometry, dtype=np.float64)
+    s_e = median_step(extracted, i, j, what=f"{name} features")
+    s_g = median_step(geometry, i, j, what="geometry")
+    joined = np.concatenate([extracted / s_e, geometry / s_g], axis=1)
+    s_t = median_step(joined, i, j, what=f"{name} + geometry")
+    fit_seconds = time.perf_counter() - t0
+
+    n_comp = extracted.shape[1]
+    space = FeatureSpace(
+        name=name, params=full_params, plugin_version=version, features=joined / s_t,
+        column_names=[f"{name}{k}" for k in range(n_comp)] + ["mouth_height", "mouth_width"],
+        train_mask=train, scale_extractor=s_e, scale_geometry=s_g, scale_total=s_t,
+        fit_seconds=fit_seconds, extractor=extractor, db_hash=db.content_hash,
+        exclude_os=exclude, cache_hit=False,
+    )
+    if path is not None:
+        from toolkit._io import atomic_path
+
+        space.cache_path = str(path)
+        with atomic_path(path, suffix=".pkl.tmp") as tmp:
+            with open(tmp, "wb") as f:
+                pickle.dump((key, space), f, protocol=pickle.HIGHEST_PROTOCOL)
+    return space
