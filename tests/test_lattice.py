@@ -168,19 +168,25 @@ def test_best_transitions_equal_the_dense_min_plus_product(dtype, tol):
                 assert np.isin(a2, sub).all()
 
 
-def test_reused_candidate_sets_give_the_same_transitions_as_fresh_ones():
-    X, os_, fn, ph = _arrays(seed=5)
-    t = _targets(["AA"] * 6 + ["M"] * 3)
-    lat = build_lattice(X, os_, fn, ph, t, dtype=np.float64)
-    fresh = build_lattice(X, os_, fn, ph, t, dtype=np.float64, cache_bytes=0)
+def test_pruned_blocked_transitions_equal_the_dense_product(monkeypatch):
+    # bigger sets than random_lattice's, and tiny blocks, so pruning and blocking both act
+    import toolkit.lattice as lattice_mod
+
+    X, os_, fn, ph = _arrays(seed=5, n_seq=12, frames=40)
+    t = _targets(["AA"] * 4 + ["M"] * 3 + ["SIL"] * 2)
+    lat = build_lattice(X, os_, fn, ph, t, CostParams(n=2), dtype=np.float64)
     rng = np.random.default_rng(0)
-    for i in range(1, 9):
-        acc = rng.uniform(size=lat.n_candidates(i - 1))
-        b1, a1 = lat.best_transitions(i, acc)
-        b2, a2 = fresh.best_transitions(i, acc)
-        np.testing.assert_allclose(b1, b2, rtol=1e-12)
-        assert np.array_equal(a1, a2)
-    assert lat._dense_bytes == 0  # matrices freed after their last use
+    for block in (7, 300, 1 << 16):
+        monkeypatch.setattr(lattice_mod, "BLOCK_ELEMENTS", block)
+        for i in range(1, lat.n_steps):
+            S = reference_concat_costs(lat, i)
+            for spread in (0.1, 30.0):  # tight and wide accumulated costs: little / much pruning
+                acc = rng.uniform(0, spread, size=lat.n_candidates(i - 1))
+                best, arg = lat.best_transitions(i, acc)
+                full = acc[:, None] + S
+                np.testing.assert_allclose(best, full.min(0), rtol=1e-10, atol=1e-10)
+                np.testing.assert_allclose(full[arg, np.arange(full.shape[1])], full.min(0),
+                                           rtol=1e-10, atol=1e-10)
 
 
 def test_path_costs_by_hand():

@@ -10,9 +10,11 @@ computed as ``w_p + f`` with ``f`` from one matrix product of augmented feature 
 (``[q, |q|^2, 1] . [-2q, 1, |q|^2] = |q_a - q_b|^2``), and then lowered for the few
 same-sequence neighbours (frame offsets ``-(p-1) .. p-1``), found through a per-sample
 neighbour table rather than a loop over pairs; their ``f`` is taken from the feature
-differences, exactly. This is correct because ``0 <= g <= w_p``. Consecutive targets with the
-same phone share one candidate set (without ``max_candidates``), and the all-pairs ``f`` matrix
-of a pair of sets used by several steps is kept until its last use.
+differences, exactly. This is correct because ``0 <= g <= w_p``. The Viterbi step
+(:meth:`Lattice.best_transitions`) is also pruned exactly: a predecessor whose accumulated
+cost plus ``w_p`` already exceeds a known upper bound cannot win, so each candidate is compared
+only with a prefix of the predecessors sorted by accumulated cost. Consecutive targets with
+the same phone share one candidate set (without ``max_candidates``).
 """
 
 from __future__ import annotations
@@ -25,8 +27,6 @@ from toolkit.errors import DatabaseError
 
 #: Elements of one block of the all-pairs computation (fits a core's L2 cache in float32).
 BLOCK_ELEMENTS = 1 << 16
-#: Default memory budget for cached all-pairs f matrices, in bytes.
-CACHE_BYTES = 256 << 20
 
 
 class Lattice:
@@ -53,8 +53,7 @@ class Lattice:
     """
 
     def __init__(self, *, features, os, fn, phone, targets, params, inventory, M,
-                 source_phone, set_of_step, sets, tcs, dtype=np.float32,
-                 cache_bytes=CACHE_BYTES):
+                 source_phone, set_of_step, sets, tcs, dtype=np.float32):
         self.features = features
         self.os, self.fn, self.phone = os, fn, phone
         self.targets = targets
@@ -67,7 +66,6 @@ class Lattice:
         self._sets = sets
         self._tcs = tcs
         self._wtcs = [None] * len(tcs)
-        self.cache_bytes = int(cache_bytes)
 
         a_c = params.alpha_c
         # centre the features: distances are unchanged and the matrix-product form loses
@@ -86,12 +84,7 @@ class Lattice:
         self._g_col = g_col
         self._nbr = _neighbour_table(os, fn, self._deltas)
         self._sparse_cache: dict = {}
-        self._dense_cache: dict = {}
-        self._dense_bytes = 0
-        pairs = list(zip(self._set_of_step[:-1].tolist(), self._set_of_step[1:].tolist()))
-        self._uses: dict = {}
-        for pr in pairs:
-            self._uses[pr] = self._uses.get(pr, 0) + 1
+        self._X = np.asarray(features, dtype=np.float64)
 
     # --- construction -----------------------------------------------------------------
     @classmethod
@@ -196,8 +189,8 @@ class Lattice:
         """For every candidate of step ``i``, the best predecessor: a min-plus product.
 
         ``best[j] = min_k acc[k] + alpha_c * CC(k, j)`` over the previous candidates ``k``
-        (all, or the positions ``prev``), without materialising more than a cache-sized
-        block of the cost matrix (or reusing a cached one).
+        (all, or the positions ``prev``), computed block by block (a block of the cost matrix
+        fits in cache) and pruned exactly, as explained in the notes.
 
         Parameters
         ----------
@@ -213,6 +206,16 @@ class Lattice:
         best : ndarray of shape (L_i,), float64
         arg : ndarray of shape (L_i,), int64
             Position of the best predecessor in ``candidates(i-1)`` (not in ``prev``).
+
+        Notes
+        -----
+        Every pair is first priced ``w_p + f`` and the same-sequence neighbours, whose ``g``
+        is lower, are added from the sparse table. Since ``f >= 0``, a predecessor ``k`` can
+        only win the dense part for ``j`` if ``acc[k] + alpha_c w_p`` is below an upper bound
+        ``u[j]`` of ``best[j]``; ``u[j]`` is the better of the best neighbour and the
+        cheapest-``acc`` predecessor ``k0``. The predecessors are sorted by ``acc``, so each
+        ``j`` needs only a prefix of them; rows are grouped by prefix length. The result is
+        the exact minimum (no approximation), at a fraction of the pairs.
         """
         self._check_step(i)
         A = self.candidates(i - 1)
@@ -222,46 +225,65 @@ class Lattice:
         n_prev = len(A) if prev_pos is None else len(prev_pos)
         if acc.shape != (n_prev,):
             raise ValueError(f"acc must have shape ({n_prev},), got {acc.shape}")
+        if not np.isfinite(acc).all():
+            raise ValueError("acc must be finite")
+        rows = A if prev_pos is None else A[prev_pos]
+        Lb = len(B)
+        ar = np.arange(Lb)
         # work relative to the smallest accumulated cost, so float32 keeps its precision
         off = float(acc.min())
-        acc_rel = (acc - off).astype(self.dtype)
-        Lb = len(B)
-        best = np.empty(Lb, dtype=self.dtype)
-        arg = np.empty(Lb, dtype=np.int64)
-        step = max(1, BLOCK_ELEMENTS // max(n_prev, 1))
-        F = self._dense(i) if prev_pos is None else None
-        if F is None:
-            Va = self._Vc[A if prev_pos is None else A[prev_pos]].T.copy()
-            Ub = self._U[B]
-        for s in range(0, Lb, step):
-            e = min(s + step, Lb)
-            if F is not None:
-                S = F[s:e] + acc_rel
-            else:
-                S = Ub[s:e] @ Va
-                np.maximum(S, 0, out=S)
-                np.sqrt(S, out=S)
-                S += acc_rel
-            a = S.argmin(axis=1)
-            arg[s:e] = a
-            best[s:e] = S[np.arange(e - s), a]
-        best = best.astype(np.float64) + self.params.alpha_c * self.params.w_jump
-        if prev_pos is not None:
-            arg = prev_pos[arg]
-        # the few same-sequence neighbours cost less than the w_p assumed above
+        a = acc - off
+        a_c = self.params.alpha_c
+        wp = a_c * self.params.w_jump
+
+        # sparse part: the same-sequence neighbours, with their exact g and f
         P, _, _, cc_s = self._sparse(i)
         if prev_pos is None:
-            acc_full = acc - off
+            a_full = a
         else:
-            acc_full = np.full(len(A), np.inf)
-            acc_full[prev_pos] = acc - off
-        vals = np.where(P >= 0, acc_full[np.maximum(P, 0)] + cc_s, np.inf)
+            a_full = np.full(len(A) + 1, np.inf)
+            a_full[prev_pos] = a
+        vals = np.where(P >= 0, a_full[np.where(P >= 0, P, -1)] + cc_s, np.inf)
         c = vals.argmin(axis=1)
-        sbest = vals[np.arange(Lb), c]
-        better = sbest < best
-        best = np.where(better, sbest, best) + off
-        arg = np.where(better, P[np.arange(Lb), c], arg)
-        self._release(i)
+        sbest = vals[ar, c]
+        sarg = P[ar, c]
+
+        # upper bound per j, and the prefix of acc-sorted predecessors that can beat it
+        k0 = int(np.argmin(a))
+        X = self._X
+        f0 = np.sqrt(((X[B] - X[rows[k0]]) ** 2).sum(axis=1))
+        u = np.minimum(sbest, a[k0] + wp + a_c * f0)
+        order = np.argsort(a, kind="stable")
+        a_sorted = a[order]
+        need = np.searchsorted(a_sorted, u - wp, side="right")
+        jorder = np.argsort(need, kind="stable")
+        n_sorted = need[jorder]
+        Va = np.ascontiguousarray(self._Vc[rows[order]].T)
+        acc32 = a_sorted.astype(self.dtype)
+        dbest = np.full(Lb, np.inf)
+        darg = np.zeros(Lb, dtype=np.int64)
+        s = int(np.searchsorted(n_sorted, 0, side="right"))
+        while s < Lb:
+            e = min(Lb, s + max(1, BLOCK_ELEMENTS // max(int(n_sorted[s]), 1)))
+            if (e - s) * int(n_sorted[e - 1]) > 2 * BLOCK_ELEMENTS:
+                e = s + max(1, BLOCK_ELEMENTS // int(n_sorted[e - 1]))
+            m = int(n_sorted[e - 1])
+            jj = jorder[s:e]
+            S = self._U[B[jj]] @ Va[:, :m]
+            np.maximum(S, 0, out=S)
+            np.sqrt(S, out=S)
+            S += acc32[:m]
+            k = S.argmin(axis=1)
+            dbest[jj] = S[np.arange(e - s), k]
+            darg[jj] = k
+            s = e
+        dbest += wp
+        darg = order[darg]
+        if prev_pos is not None:
+            darg = prev_pos[darg]
+        better = sbest <= dbest
+        best = np.where(better, sbest, dbest) + off
+        arg = np.where(better, sarg, darg)
         return best, arg
 
     # --- costs of a given path ------------------------------------------------------------
@@ -348,47 +370,9 @@ class Lattice:
         self._sparse_cache[key] = out
         return out
 
-    def _dense(self, i):
-        """The cached ``alpha_c * f`` matrix (L_i, L_{i-1}) of a set pair used again later."""
-        key = self._pair(i)
-        F = self._dense_cache.get(key)
-        if F is not None:
-            return F
-        if self._uses.get(key, 0) < 2:
-            return None
-        A = self.candidates(i - 1)
-        B = self.candidates(i)
-        nbytes = len(A) * len(B) * self.dtype.itemsize
-        if self._dense_bytes + nbytes > self.cache_bytes:
-            return None
-        F = self._U[B] @ self._Vc[A].T
-        np.maximum(F, 0, out=F)
-        np.sqrt(F, out=F)
-        self._dense_cache[key] = F
-        self._dense_bytes += nbytes
-        return F
-
-    def _release(self, i):
-        # drop a cached matrix after its last use (each step is relaxed once per search)
-        key = self._pair(i)
-        if key in self._uses:
-            self._uses[key] -= 1
-            if self._uses[key] <= 0:
-                F = self._dense_cache.pop(key, None)
-                if F is not None:
-                    self._dense_bytes -= F.nbytes
-                self._uses[key] = _count_pairs(self._set_of_step, key)  # a new search may follow
-
     def clear_cache(self) -> None:
-        """Free the cached cost matrices."""
-        self._dense_cache.clear()
+        """Free the cached neighbour tables."""
         self._sparse_cache.clear()
-        self._dense_bytes = 0
-
-
-def _count_pairs(set_of_step, key) -> int:
-    s = set_of_step
-    return int(np.count_nonzero((s[:-1] == key[0]) & (s[1:] == key[1])))
 
 
 def _neighbour_table(os, fn, deltas) -> np.ndarray:
@@ -414,7 +398,7 @@ def _neighbour_table(os, fn, deltas) -> np.ndarray:
 
 
 def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(),
-                  inventory=None, M=None, dtype=np.float32, cache_bytes=CACHE_BYTES) -> Lattice:
+                  inventory=None, M=None, dtype=np.float32) -> Lattice:
     """Candidates and target costs for every target frame.
 
     Parameters
@@ -436,8 +420,6 @@ def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(
         the candidate samples.
     dtype : numpy dtype
         Precision of the all-pairs concatenation costs (float32: half the memory traffic).
-    cache_bytes : int
-        Budget for all-pairs matrices kept for reuse.
 
     Returns
     -------
@@ -524,5 +506,4 @@ def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(
                 tcs[i] = TC[r, keep]
     return Lattice(features=features, os=os, fn=fn, phone=phone, targets=targets,
                    params=params, inventory=inventory, M=M, source_phone=source_phone,
-                   set_of_step=set_of_step, sets=sets, tcs=tcs, dtype=dtype,
-                   cache_bytes=cache_bytes)
+                   set_of_step=set_of_step, sets=sets, tcs=tcs, dtype=dtype)
