@@ -579,13 +579,20 @@ def test_rerendered_ingested_database_gives_back_its_samples(astro, tmp_path):
     _compare_rerendered(db, new, order, poses, ideal, "astronaut re-render")
 
 
-def test_builtin_speaker_video_ingests_back_to_its_samples(tmp_path):
+@pytest.fixture(scope="module")
+def speaker_db(tmp_path_factory):
     speaker = pytest.importorskip("toolkit.speaker")
     if not hasattr(speaker, "make_corpus"):
         pytest.skip("toolkit.speaker.make_corpus is not there yet")
-    db = speaker.make_corpus(tmp_path / "bi.h5", minutes=0.1, fps=25.0, size=64, seed=0)
+    db = speaker.make_corpus(tmp_path_factory.mktemp("bi") / "bi.h5", minutes=0.1, fps=25.0,
+                             size=64, seed=0)
     if db.background is None:
         pytest.skip("the built-in speaker stores no background frames")
+    return db
+
+
+def test_builtin_speaker_video_ingests_back_to_its_samples(speaker_db, tmp_path):
+    db = speaker_db
     s, new, order, poses, ideal = rerender_and_ingest(db, tmp_path, "builtin")
     assert s["samples"] == len(order)
     vs_orig, _ = _compare_rerendered(db, new, order, poses, ideal,
@@ -596,3 +603,27 @@ def test_builtin_speaker_video_ingests_back_to_its_samples(tmp_path):
     typical = np.median(pair[~np.eye(len(order), dtype=bool)])
     print(f"median RMSE between different samples {typical:.1f}")
     assert vs_orig.max() < 0.5 * typical
+
+
+def test_builtin_detector_on_the_builtin_speaker_video(speaker_db, tmp_path):
+    db = speaker_db
+    order = np.arange(min(len(db), 40))
+    frames, poses, _ = render_face_video(db, order)
+    video = write_video(tmp_path / "bi_det.mp4", frames, db.fps, crf=8)
+    textgrid(tmp_path / "bi_det.TextGrid", len(order) / db.fps)
+    s = ingest(video, tmp_path / "bi_det.TextGrid", tmp_path / "det.h5", background_size=4096)
+    new = Database.load(tmp_path / "det.h5")
+    assert s["landmark_source"] == "detector" and s["samples"] == len(order)
+    bm = new.background_mouth
+    da = bm[:, 3] - poses[:, 3]
+    ratio = bm[:, 2] / poses[:, 2]
+    off = bm[:, :2] - poses[:, :2]
+    corr = [np.corrcoef(new.geometry[:, j], db.geometry[order, j])[0, 1] for j in (0, 1)]
+    print(f"built-in detector on the built-in speaker: angle error spread {np.ptp(da):.4f} rad, "
+          f"scale ratio spread {np.ptp(ratio) / ratio.mean():.4f}, mouth-centre offset "
+          f"{off.mean(0).round(2)} px (jitter {off.std(0).round(2)}), image geometry "
+          f"correlation height {corr[0]:.3f} width {corr[1]:.3f}")
+    # The tracked head pose follows the known one up to a constant offset.
+    assert np.ptp(da) < 0.02 and np.ptp(ratio) / ratio.mean() < 0.02
+    assert off.std(0).max() < 0.5
+    assert min(corr) > 0.9

@@ -31,8 +31,9 @@ Three sources give the same :class:`FacePoints` (one row per video frame):
 * The **built-in detector** (:class:`FaceTracker`): scikit-image's LBP frontal-face cascade
   (OpenCV 5 no longer ships the Haar cascades or ``cv2.CascadeClassifier``) finds the face in
   the first frame where there is one; the eyes are the darkest blobs in the eye windows of
-  the face box, the nose and the mouth centre come from face-box proportions (approximate:
-  they set where the crop sits, not how it moves). The head is then *tracked*: corners of the
+  the face box, the mouth centre is the centre of the reddest blob (CIE Lab a*) 0.6-1.8
+  inter-ocular distances below the eyes, else 0.95 IOD below them, and the nose is put 0.6
+  IOD below the eyes (approximate: these set where the crop sits, not how it moves). The head is then *tracked*: corners of the
   eye and nose region of that reference frame are followed into every frame with pyramidal
   Lucas-Kanade flow (after undoing the previous pose, so the residual motion is small) and a
   RANSAC similarity fit. A frame fails when too few points follow the fit.
@@ -50,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import ToolkitError
+from toolkit.ingest_pose import DEFAULT_MOUTH_DROP
 
 #: Default confidence below which a landmark frame counts as failed (OpenFace reports
 #: about 0.98 while it tracks well and drops below 0.8 when it loses the face).
@@ -301,11 +303,9 @@ def _check_eye_order(fp: FacePoints, path):
 # Built-in detector
 # --------------------------------------------------------------------------------------
 #: Face-box proportions of scikit-image's LBP frontal-face cascade, measured on the
-#: astronaut photograph: eye centres, nose tip and mouth centre as (x, y) fractions of the box.
+#: astronaut photograph: where the eye search starts, as (x, y) fractions of the box.
 BOX_LEFT_EYE = (0.34, 0.37)
 BOX_RIGHT_EYE = (0.72, 0.37)
-BOX_NOSE = (0.53, 0.60)
-BOX_MOUTH = (0.53, 0.73)
 #: A frame fails when fewer than this fraction of the tracked points agree with the fit.
 MIN_INLIER_FRACTION = 0.4
 
@@ -360,7 +360,51 @@ class FaceTracker:
         # A refined pair that is implausible for this box falls back to the proportions.
         if not (0.25 * bw < iod < 0.55 * bw) or abs((right - left).imag) > 0.2 * bw:
             left, right = at(BOX_LEFT_EYE), at(BOX_RIGHT_EYE)
-        return (x, y, bw, bh), np.array([left, right, at(BOX_NOSE), at(BOX_MOUTH)])
+        mid, e = (left + right) / 2, right - left
+        down = 1j * e  # perpendicular to the eye line, pointing down the face
+        nose = mid + 0.6 * down
+        mouth = self._refine_mouth(rgb, mid, e)
+        if mouth is None:
+            mouth = mid + DEFAULT_MOUTH_DROP * down
+        return (x, y, bw, bh), np.array([left, right, nose, mouth])
+
+    @staticmethod
+    def _refine_mouth(rgb, mid, e):
+        """Centre of the reddest blob (the lips, CIE Lab a*) below the eyes, or None.
+
+        Red blobs are weighted by their area and their nearness to the face's midline.
+
+        Searched 0.6-1.8 inter-ocular distances below the eye midpoint and 0.7 to either
+        side, in the face's own (eye-line) frame.
+        """
+        import cv2
+
+        iod = abs(e)
+        rot = e / iod
+        k = max(8, int(round(iod / 4)))  # samples per IOD: enough to find a lip blob
+        uu, vv = np.meshgrid(np.linspace(-0.7, 0.7, int(1.4 * k) + 1),
+                             np.linspace(0.6, 1.8, int(1.2 * k) + 1))
+        z = mid + iod * rot * (uu + 1j * vv)
+        mx, my = z.real.astype(np.float32), z.imag.astype(np.float32)
+        patch = cv2.remap(rgb, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        a = cv2.cvtColor(patch, cv2.COLOR_RGB2LAB)[..., 1].astype(np.float32)
+        med = np.median(a)
+        mad = np.median(np.abs(a - med)) + 1.0
+        mask = (a > med + 4 * mad).astype(np.uint8)
+        n, lab, stats, cent = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if n <= 1:
+            return None
+        # The lips sit on the face's midline; blushed cheeks are as red but off to the side.
+        cu = np.interp(cent[1:, 0], np.arange(uu.shape[1]), uu[0])
+        j = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA] * np.exp(-(cu / 0.3) ** 2)))
+        if stats[j, cv2.CC_STAT_AREA] < 4:
+            return None
+        bx, by, bw, bh = (stats[j, q] for q in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
+                                               cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        cx, cy = bx + (bw - 1) / 2, by + (bh - 1) / 2
+        u = np.interp(cx, np.arange(uu.shape[1]), uu[0])
+        v = np.interp(cy, np.arange(vv.shape[0]), vv[:, 0])
+        return mid + iod * rot * complex(u, v)
 
     @staticmethod
     def _refine_eye(gray, guess, bw):
