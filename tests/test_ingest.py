@@ -627,3 +627,26 @@ def test_builtin_detector_on_the_builtin_speaker_video(speaker_db, tmp_path):
     assert np.ptp(da) < 0.02 and np.ptp(ratio) / ratio.mean() < 0.02
     assert off.std(0).max() < 0.5
     assert min(corr) > 0.9
+
+
+def test_builtin_tracker_reports_frames_without_a_face_and_recovers(astro, tmp_path):
+    frames = [f.copy() for f in astro["frames"]]
+    for i in (15, 16, 17):
+        frames[i][:] = 128  # the face is gone (a cut, an occlusion)
+    video = write_video(tmp_path / "gap.mp4", frames, FPS)
+    s = ingest(video, astro["alignment"], tmp_path / "db.h5")
+    db = Database.load(tmp_path / "db.h5")
+    assert s["failed"] == [15, 16, 17]
+    assert s["failure_reasons"] == {"head tracking lost": 3}
+    assert list(db.fn) == [i for i in range(N) if i not in (15, 16, 17)]
+    # The frames after the gap are tracked again: their crops agree with the first crop.
+    assert crop_rmse(db.images).max() < 6.0
+
+
+def test_tier_option_picks_the_phone_tier(astro, tmp_path):
+    tg = astro["align"].to_textgrid(tier="segments")
+    (tmp_path / "t.TextGrid").write_text(tg)
+    s = ingest(astro["video"], tmp_path / "t.TextGrid", tmp_path / "db.h5",
+               landmarks=astro["csv"], tier="segments")
+    assert s["samples"] == N
+    assert Database.load(tmp_path / "db.h5").segments["phone"].shape == (len(astro["align"]),)
