@@ -9,34 +9,40 @@ Three sources give the same :class:`FacePoints` (one row per video frame):
   points, never the corners. Lip points 48, 54 (corners), 51, 57 (outer contour top and
   bottom) give the geometry. A frame is *failed* when ``success`` is 0 or ``confidence`` is
   below the threshold. When a frame has several faces, the most confident row is used.
-* **Named points** CSV, one row per frame, a header line, these columns:
+* **Named points** CSV, one row per frame, a header line, these columns (``_x`` and ``_y``
+  of each point):
 
-  ==============================================  ========  =======================================
-  column                                          needed    meaning
-  ==============================================  ========  =======================================
-  ``frame``                                       optional  frame number (0- or 1-based, consecutive)
-  ``left_eye_x, left_eye_y``                      yes       centre of the eye on the image's left
-  ``right_eye_x, right_eye_y``                    yes       centre of the eye on the image's right
-  ``nose_x, nose_y``                              optional  nose tip (makes the pose fit robust)
-  ``mouth_left_x, mouth_left_y``, ``mouth_right_``  optional  mouth corners, and the top of the upper
-  ``..``, ``mouth_top_..``, ``mouth_bottom_..``              lip / bottom of the lower lip (outer
-                                                            contour): all four or none; they give
-                                                            the geometry and the mouth centre
-  ``confidence``                                  optional  0..1; below the threshold = failed
-  ``success``                                     optional  0 = failed
-  ==============================================  ========  =======================================
+  ===============================================  ========  ================================
+  column                                           needed    meaning
+  ===============================================  ========  ================================
+  ``frame``                                        optional  frame number (consecutive)
+  ``left_eye_x, left_eye_y``                       yes       centre of the image-left eye
+  ``right_eye_x, right_eye_y``                     yes       centre of the image-right eye
+  ``nose_x, nose_y``                               optional  nose tip (a sturdier pose fit)
+  ``mouth_left_``, ``mouth_right_``, ``mouth_top_``  optional  mouth corners, top of the upper
+  ``mouth_bottom_`` ``x, y``                                 lip, bottom of the lower lip
+                                                             (all four or none): geometry
+                                                             and the mouth centre
+  ``confidence``                                   optional  0..1; below the threshold fails
+  ``success``                                      optional  0 = failed
+  ===============================================  ========  ================================
 
   An empty or NaN coordinate marks the frame as failed. Pixel coordinates, x to the right,
-  y down, origin at the top-left pixel's centre.
+  y down, origin at the top-left pixel's centre. Without lip points the mouth centre is
+  taken 0.95 inter-ocular distances below the eye midpoint and the geometry is measured
+  from the images (:func:`toolkit.ingest_pose.image_geometry`).
 * The **built-in detector** (:class:`FaceTracker`): scikit-image's LBP frontal-face cascade
   (OpenCV 5 no longer ships the Haar cascades or ``cv2.CascadeClassifier``) finds the face in
   the first frame where there is one; the eyes are the darkest blobs in the eye windows of
   the face box, the mouth centre is the centre of the reddest blob (CIE Lab a*) 0.6-1.8
   inter-ocular distances below the eyes, else 0.95 IOD below them, and the nose is put 0.6
-  IOD below the eyes (approximate: these set where the crop sits, not how it moves). The head is then *tracked*: corners of the
-  eye and nose region of that reference frame are followed into every frame with pyramidal
-  Lucas-Kanade flow (after undoing the previous pose, so the residual motion is small) and a
-  RANSAC similarity fit. A frame fails when too few points follow the fit.
+  IOD below the eyes (approximate: these set where the crop sits, not how it moves). The
+  head is then *tracked*: corners of the eye and nose region of that reference frame are
+  followed into every frame with pyramidal Lucas-Kanade flow (after undoing the previous
+  pose, so the residual motion is small; forward-backward checked) and a RANSAC similarity
+  fit. A frame fails ("head tracking lost") when fewer than 40% of the points follow the
+  fit; tracking resumes from the last good pose, so the head is found again when it returns.
+  Tracking against one reference frame, not frame to frame, means the pose does not drift.
 
 All coordinates are complex numbers ``x + 1j * y``. Errors raise :class:`IngestError`.
 """
@@ -145,9 +151,9 @@ def read_landmarks(path, min_confidence: float = MIN_CONFIDENCE) -> FacePoints:
             raise IngestError(f"{path}, line {ln}: {len(r)} values but the header has "
                               f"{len(header)} columns")
     if any(h.startswith("x_") for h in header) or "face_id" in col:
-        fp = _openface(path, header, col, body, min_confidence)
+        fp = _openface(path, col, body, min_confidence)
     elif "left_eye_x" in col or "right_eye_x" in col:
-        fp = _named(path, header, col, body, min_confidence)
+        fp = _named(path, col, body, min_confidence)
     else:
         raise IngestError(
             f"{path}: not a landmarks file this toolkit reads: the header has neither OpenFace's "
@@ -195,7 +201,7 @@ _FORMAT_HINT = {
 }
 
 
-def _openface(path, header, col, body, min_conf):
+def _openface(path, col, body, min_conf):
     names = ["frame"] + list(OPENFACE_REQUIRED) + [f"x_{i}" for i in range(68)] + \
         [f"y_{i}" for i in range(68)]
     _missing(path, col, names, "OpenFace")
@@ -218,10 +224,11 @@ def _openface(path, header, col, body, min_conf):
     ok, reasons = _judge(stable, lips, conf, succ, min_conf)
     return FacePoints(stable=stable, left_idx=(0, 1), right_idx=(2, 3), ok=ok, reasons=reasons,
                       confidence=np.nan_to_num(conf, nan=0.0), source="openface", lips=lips,
-                      info={"faces_per_frame_max": int(np.max(np.unique(frame, return_counts=True)[1]))})
+                      info={"faces_per_frame_max":
+                            int(np.max(np.unique(frame, return_counts=True)[1]))})
 
 
-def _named(path, header, col, body, min_conf):
+def _named(path, col, body, min_conf):
     _missing(path, col, ["left_eye_x", "left_eye_y", "right_eye_x", "right_eye_y"],
              "named-points")
     frame = _column(path, col, body, "frame") if "frame" in col else None

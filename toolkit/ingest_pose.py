@@ -360,7 +360,9 @@ def image_geometry(images, threshold: float = 3.0):
     (nasolabial folds, nostrils that touch the lips) or a crop whose band is not skin bias
     it. It measures a bounding box, not the anatomical outer lip contour, so its values are
     biased against landmark-based geometry (on the astronaut photograph's open smile, with
-    the crop centred by landmarks: height 15.7 vs 14.2, width 42 vs 40 pixels). Its frame-to-frame changes are what it is good for.
+    the crop centred by landmarks: height 15.1 vs 15.2, width 39 +- 5 vs 40.3 pixels; on the
+    built-in speaker's mouths: correlation 0.99 with the true height and width, height
+    1.6 pixels too large). Its frame-to-frame changes are what it is good for.
 
     Parameters
     ----------
