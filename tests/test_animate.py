@@ -78,36 +78,34 @@ def test_selected_samples_carry_the_target_phone(result, small_db):
 
 
 def test_blended_region_has_no_hard_edge_in_the_video(result, small_db):
-    """Across the mask border the difference to the face changes gently, without a step."""
+    """At the rim of the mask the picture departs from the face gently, without a step."""
     import cv2
 
-    from toolkit.render import background_index, feather_mask, mouth_transform, render_frames
+    from toolkit.render import background_index, database_mask, mouth_transform, render_frames
 
     idx = np.asarray(result["indices"])
-    frames = render_frames(small_db, idx)
+    soft_mask = database_mask(small_db)
+    hard_mask = (soft_mask > 0.01).astype(np.float32)  # the same ellipse, cut out sharply
     h, w = small_db.image_shape[:2]
-    mask = feather_mask(h, w)
-    H, W = frames.shape[1:3]
+    H, W = small_db.background.shape[1:3]
 
-    def border_jump(fr):
+    def rim_gradient(frames):
+        """Largest gradient of (frame - face) on the mask's outer rim, grey levels/pixel."""
         worst = 0.0
-        for k in range(0, len(fr), 7):
+        for k in range(0, len(frames), 5):
             b = int(background_index(k, len(small_db.background)))
             M = mouth_transform(small_db.background_mouth[b], (h, w))
-            alpha = cv2.warpAffine(mask, M, (W, H), flags=cv2.INTER_LINEAR)
-            ring = (alpha > 0.02) & (alpha < 0.98)
-            diff = fr[k].astype(float) - small_db.background[b].astype(float)
+            alpha = cv2.warpAffine(soft_mask, M, (W, H), flags=cv2.INTER_LINEAR)
+            rim = (alpha > 0.01) & (alpha < 0.5)  # skin around the mouth, no lips
+            diff = frames[k].astype(float) - small_db.background[b].astype(float)
             gy, gx = np.gradient(diff.mean(axis=2))
-            worst = max(worst, float(np.hypot(gx, gy)[ring].max()))
+            worst = max(worst, float(np.hypot(gx, gy)[rim].max()))
         return worst
 
-    soft = border_jump(frames)
-    hard = border_jump(render_frames(small_db, idx, feather=0.02, match_colour=False))
-    # a hard mask makes a step of the face/sample difference at the rim (about 90 grey
-    # levels per pixel with this speaker); the feathered one spreads it over ~8 pixels, so
-    # what is left on the ring is the mouth's own content (lips, shading)
-    assert soft < 0.5 * hard
-    assert soft < 50.0
+    soft = rim_gradient(render_frames(small_db, idx))
+    hard = rim_gradient(render_frames(small_db, idx, mask=hard_mask, match_colour=False))
+    assert soft < 8.0
+    assert soft < 0.5 * hard  # the measure sees a step when there is one
 
 
 def test_strip_is_written_with_labelled_frames(result):

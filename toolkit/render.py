@@ -5,7 +5,9 @@ background frame it goes into (``db.background_mouth``: centre ``cx, cy`` in bac
 pixels, ``scale`` background pixels per normalised-mouth pixel, ``angle`` in radians counter-
 clockwise as seen on screen) and blended in through a feathered elliptical alpha mask
 (SYSTEM.md section 2, step 5). The mask is 1 over the lips and falls smoothly to 0 before the
-edge of the mouth image, so the rectangle of the sample never shows; before blending, the
+edge of the mouth image, so the rectangle of the sample never shows; its size comes from the
+database's largest mouths (:func:`database_mask`), so that it leaves out the nostrils, which
+would ghost with the samples' residual pose jitter. Before blending, the
 mouth's colour is shifted so that its mean under the mask's border ring matches the
 background's there, which hides the illumination difference between the recording a sample
 came from and the background.
@@ -48,17 +50,21 @@ def background_index(t, m: int) -> np.ndarray:
     return np.where(k < m, k, period - k)
 
 
-def feather_mask(h: int, w: int, feather: float = FEATHER) -> np.ndarray:
-    """A soft elliptical alpha mask inscribed in an ``h`` x ``w`` mouth image.
+def feather_mask(h: int, w: int, feather: float = FEATHER, centre=None,
+                 radii=None) -> np.ndarray:
+    """A soft elliptical alpha mask over an ``h`` x ``w`` mouth image.
 
     Alpha is 1 inside ``(1 - feather)`` of the ellipse radius and falls to 0 at the ellipse
-    (the image border along the axes) with a smoothstep, whose slope is 0 at both ends, so
-    the blend has no visible edge.
+    with a smoothstep, whose slope is 0 at both ends, so the blend has no visible edge.
 
     Parameters
     ----------
     h, w : int
     feather : float in (0, 1]
+    centre : (x, y), optional
+        Ellipse centre in pixels (default: the image centre).
+    radii : (rx, ry), optional
+        Ellipse radii in pixels (default: inscribed in the image, ``w / 2, h / 2``).
 
     Returns
     -------
@@ -66,11 +72,60 @@ def feather_mask(h: int, w: int, feather: float = FEATHER) -> np.ndarray:
     """
     if not 0 < feather <= 1:
         raise ValueError(f"feather must be in (0, 1], got {feather}")
+    cx, cy = centre if centre is not None else ((w - 1) / 2.0, (h - 1) / 2.0)
+    rx, ry = radii if radii is not None else (w / 2.0, h / 2.0)
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    rx, ry = w / 2.0, h / 2.0
-    r = np.hypot((u - (w - 1) / 2.0) / rx, (v - (h - 1) / 2.0) / ry)
+    r = np.hypot((u - cx) / rx, (v - cy) / ry)
     x = np.clip((1.0 - r) / feather, 0.0, 1.0)
     return (x * x * (3.0 - 2.0 * x)).astype(np.float32)
+
+
+def database_mask(db, feather: float = FEATHER, margin: float | None = None) -> np.ndarray:
+    """A feathered mask fitted to where this database's mouths move.
+
+    An ellipse inscribed in the whole sample would also blend in its top (the nostrils, on
+    most crops), and those move a little from sample to sample with the residual pose jitter,
+    which shows as a ghost. So the mask's fully opaque core is fitted to the articulating
+    region: the rows and columns where the mean of the most open mouths (top 5 % of mouth
+    height) differs from the mean of the most closed ones (bottom 5 %) by more than a tenth
+    of the largest difference, widened to the widest mouth (99th percentile of the mouth
+    width) and by ``margin`` pixels (default ``size / 32``). The soft edge runs outwards from
+    the core and the whole ellipse is kept inside the image, so its rim is never cut.
+
+    Parameters
+    ----------
+    db : Database
+    feather : float in (0, 1]
+    margin : float, optional
+
+    Returns
+    -------
+    ndarray of shape (h, w), float32
+        The inscribed mask of :func:`feather_mask` when the database shows no articulation.
+    """
+    h, w = db.image_shape[:2]
+    height = np.asarray(db.geometry[:, 0], dtype=float)
+    if len(db) < 8 or feather >= 1 or not np.isfinite(height).all() or np.ptp(height) <= 0:
+        return feather_mask(h, w, feather)
+    if margin is None:
+        margin = max(1.0, w / 32.0)
+    lo_t, hi_t = np.percentile(height, [5, 95])
+    opened = db.images[height >= hi_t].astype(np.float32).mean(axis=(0, 3))
+    closed = db.images[height <= lo_t].astype(np.float32).mean(axis=(0, 3))
+    diff = np.abs(opened - closed)
+    if diff.max() < 1.0:  # no visible articulation: nothing to fit
+        return feather_mask(h, w, feather)
+    rows = np.flatnonzero(diff.max(axis=1) > 0.1 * diff.max())
+    cols = np.flatnonzero(diff.max(axis=0) > 0.1 * diff.max())
+    cy, cx = (rows[0] + rows[-1]) / 2.0, (cols[0] + cols[-1]) / 2.0
+    half_h = (rows[-1] - rows[0]) / 2.0
+    half_w = max((cols[-1] - cols[0]) / 2.0, float(np.percentile(db.geometry[:, 1], 99)) / 2)
+    ry = (half_h + margin) / (1.0 - feather)
+    rx = (half_w + margin) / (1.0 - feather)
+    # keep the whole ellipse inside the image, or its rim would be a hard edge
+    rx = min(rx, cx + 0.5, w - 0.5 - cx)
+    ry = min(ry, cy + 0.5, h - 0.5 - cy)
+    return feather_mask(h, w, feather, centre=(cx, cy), radii=(rx, ry))
 
 
 def mouth_transform(pose, mouth_shape) -> np.ndarray:
@@ -156,7 +211,7 @@ def blend_mouth(frame, mouth, pose, mask, match_colour: bool = True) -> np.ndarr
 
 
 def iter_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER,
-                match_colour: bool = True):
+                match_colour: bool = True, mask=None):
     """Yield the rendered frames one at a time (see :func:`render_frames`)."""
     indices = np.asarray(indices, dtype=np.int64)
     if indices.ndim != 1:
@@ -167,14 +222,19 @@ def iter_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER,
         frames, poses = db.background, db.background_mouth
     else:
         frames, poses = _default_background(db)
-    mask = feather_mask(*db.image_shape[:2], feather=feather)
+    if mask is None:
+        mask = database_mask(db, feather=feather)
+    mask = np.asarray(mask, dtype=np.float32)
+    if mask.shape != tuple(db.image_shape[:2]):
+        raise ValueError(f"mask must have the mouth image shape {db.image_shape[:2]}, got "
+                         f"{mask.shape}")
     bidx = background_index(np.arange(len(indices)) + int(start_frame), len(frames))
     for i, b in zip(indices, bidx):
         yield blend_mouth(frames[b], db.images[i], poses[b], mask, match_colour=match_colour)
 
 
 def render_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER,
-                  match_colour: bool = True) -> np.ndarray:
+                  match_colour: bool = True, mask=None) -> np.ndarray:
     """Render the selected mouth samples into the database's background sequence.
 
     Parameters
@@ -190,13 +250,15 @@ def render_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER
         Width of the mask's soft edge as a fraction of its radius.
     match_colour : bool
         Match the mouth's mean colour to the background on the mask border.
+    mask : ndarray of shape (h, w), optional
+        Alpha of the mouth image; default :func:`database_mask` with ``feather``.
 
     Returns
     -------
     ndarray of shape (T, H, W, 3), uint8
     """
     frames = list(iter_frames(db, indices, start_frame=start_frame, feather=feather,
-                              match_colour=match_colour))
+                              match_colour=match_colour, mask=mask))
     if not frames:
         bg = db.background if db.background is not None else _default_background(db)[0]
         return np.zeros((0,) + bg.shape[1:], np.uint8)
