@@ -133,3 +133,36 @@ def test_render_rejects_indices_out_of_range():
     db = random_database(n_sequences=1, frames=5, size=8)
     with pytest.raises(IndexError, match="out of range"):
         render_frames(db, [0, 5])
+
+
+def test_database_mask_covers_the_moving_mouth_and_leaves_out_still_nostrils():
+    from toolkit.render import database_mask
+
+    rng = np.random.default_rng(1)
+    n, size = 40, 32
+    images = np.full((n, size, size, 3), 180, np.uint8)
+    heights = rng.uniform(2, 10, n)
+    yy, xx = np.mgrid[0:size, 0:size]
+    for k, hgt in enumerate(heights):
+        # an elliptical opening 16 px wide, centred on (15.5, 20)
+        inside = ((xx - 15.5) / 8) ** 2 + ((yy - 20) / (hgt / 2)) ** 2 <= 1
+        images[k][inside] = 60
+        images[k, 4:6, 11:13] = 40  # nostrils that never move
+        images[k, 4:6, 19:21] = 40
+    db = Database(images=images, os=np.zeros(n), fn=np.arange(n), phone=np.zeros(n),
+                  geometry=np.stack([heights, np.full(n, 16.0)], 1), fps=25.0,
+                  sequence_names=["s"], sequence_texts=["t"])
+    m = database_mask(db, feather=0.35)
+    assert m.shape == (size, size)
+    widest = ((xx - 15.5) / 8) ** 2 + ((yy - 20) / 5) ** 2 <= 1
+    assert m[widest].min() > 0.95  # every opening is fully the sample
+    assert m[4:6, 11:13].max() == 0 and m[4:6, 19:21].max() == 0  # the nostrils are the face
+    assert m[0].max() == 0 and m[-1].max() == 0 and m[:, 0].max() == 0  # rim inside the image
+
+
+def test_database_mask_falls_back_to_the_inscribed_ellipse_without_articulation():
+    from toolkit.render import database_mask
+
+    n = 10
+    db = _db(np.full((n, 16, 16, 3), 100, np.uint8), None, None)
+    np.testing.assert_array_equal(database_mask(db), feather_mask(16, 16))
