@@ -650,3 +650,19 @@ def test_tier_option_picks_the_phone_tier(astro, tmp_path):
                landmarks=astro["csv"], tier="segments")
     assert s["samples"] == N
     assert Database.load(tmp_path / "db.h5").segments["phone"].shape == (len(astro["align"]),)
+
+
+def test_append_to_a_database_without_segments_or_background(astro, tmp_path):
+    from toolkit.testing import random_database
+
+    base = random_database(n_sequences=2, frames=20, size=32)
+    base.save(tmp_path / "rand.h5")
+    s = ingest(astro["video"], astro["alignment"], tmp_path / "rand.h5",
+               landmarks=astro["csv"], append=True, size=32)
+    db = Database.load(tmp_path / "rand.h5")
+    assert s["os"] == 2 and db.n_sequences == 3 and len(db) == 40 + N
+    # The old sequences' alignments are rebuilt from their frame labels.
+    assert db.alignment(0).phones == base.alignment(0).phones
+    assert set(np.unique(db.segments["os"])) == {0, 1, 2}
+    assert len(db.background) == N
+    assert db.provenance["synthetic"] is True and db.provenance["contains_recorded"] is True
