@@ -42,7 +42,7 @@ TONGUE_COLOUR = np.array([192.0, 86.0, 98.0])
 TEETH = np.array([234.0, 228.0, 214.0])
 LOWER_TEETH = np.array([204.0, 196.0, 184.0])
 TEETH_GAP = np.array([168.0, 158.0, 148.0])
-NOSTRIL = np.array([84.0, 52.0, 48.0])
+NOSTRIL = np.array([112.0, 68.0, 60.0])
 
 LIP_LINE_Y = 0.45      # rest position of the lip line (relative)
 TEETH_EDGE_Y = 0.48    # edge of the upper incisors (fixed to the head)
@@ -150,11 +150,13 @@ def mouth_layers(params) -> list:
 
     # Nose base, nostrils, philtrum and nasolabial folds (skin details that move with pose).
     t = np.linspace(0, 2 * np.pi, _M, endpoint=False)
-    nose = _pts(cx + 0.2 * np.cos(t), 0.02 + 0.11 * np.sin(t))
-    layers.append(("fill", np.broadcast_to(nose, (n, _M, 2)), const(SKIN * 0.96), 0))
+    nose = _pts(cx + 0.21 * np.cos(t), -0.01 + 0.125 * np.sin(t))
+    layers.append(("fill", np.broadcast_to(nose, (n, _M, 2)), const(SKIN * 0.95), 0))
+    tip = _pts(cx + 0.08 * np.cos(t), 0.0 + 0.06 * np.sin(t))
+    layers.append(("fill", np.broadcast_to(tip, (n, _M, 2)), const(SKIN * 1.02), 0))
     for side in (-1, 1):
-        nostril = _pts(cx + side * 0.1 + 0.06 * np.cos(t) - side * 0.015 * np.sin(t),
-                       0.1 + 0.022 * np.sin(t))
+        nostril = _pts(cx + side * 0.088 + 0.042 * np.cos(t) - side * 0.012 * np.sin(t),
+                       0.078 + 0.026 * np.sin(t))
         layers.append(("fill", np.broadcast_to(nostril, (n, _M, 2)), const(NOSTRIL), 0))
     for side in (-1, 1):
         a = np.linspace(0, 1, 8)
@@ -186,7 +188,7 @@ def mouth_layers(params) -> list:
     mid = (s["y_ui"] + s["y_li"]) / 2
     throat = _pts(cx + 0.3 * s["inner_width"][:, None] / 2 * np.cos(t)[None],
                   mid[:, None] + 0.25 * s["gap"][:, None] * np.sin(t)[None])
-    layers.append(("fill", throat, _mix(CAVITY, THROAT, open_), 0))
+    layers.append(("fill", throat, _mix(CAVITY, THROAT, 0.7 * open_), 0))
 
     tw = np.minimum(s["inner_width"] / 2, 0.22)
     xt = u[None] * tw[:, None]
