@@ -120,6 +120,23 @@ def test_strip_is_written_with_labelled_frames(result):
     assert (band < 100).any()
 
 
+def test_long_text_is_spoken_in_chunks_with_progress_and_stays_in_sync(small_db, tmp_path,
+                                                                      capsys):
+    from toolkit.animate import animate
+    from toolkit.tts import CHUNK_CHARS
+    from toolkit.video import read_mp4
+
+    text = " ".join(["Bob bought a map for mama."] * 16)
+    assert len(text) > CHUNK_CHARS
+    s = animate(text, tmp_path / "long.mp4", db=small_db, features="pca", progress=True)
+    err = capsys.readouterr().err
+    assert "speech" in err and "video" in err  # the progress bars of both long stages
+    v = read_mp4(tmp_path / "long.mp4", with_frames=False)
+    assert v["n_frames"] == s["frames"] == round(s["audio_duration"] * small_db.fps)
+    assert abs(len(v["audio"]) / v["sample_rate"] - v["duration"]) < 1 / small_db.fps
+    assert s["phones"].count("M") >= 16
+
+
 def test_no_db_uses_the_cached_builtin_speaker(small_db, tmp_path, monkeypatch):
     import toolkit.builtin
     from toolkit.animate import animate

@@ -86,21 +86,29 @@ def _phonetic_context(labels, k: int, n: int = 1) -> str:
     return " ".join(out)
 
 
-def write_strip(path, frames, labels, indices, db, n: int = STRIP_FRAMES,
-                scale: int | None = None, columns: int = 6) -> list:
+def strip_frame_numbers(n_frames: int, n: int = STRIP_FRAMES) -> list:
+    """The frames a strip shows: ``n`` (at most) spread evenly, first and last included."""
+    if n_frames <= 0:
+        return []
+    return sorted(set(np.linspace(0, n_frames - 1, min(n, n_frames)).round().astype(int)
+                      .tolist()))
+
+
+def write_strip(path, frames, labels, indices, db, scale: int | None = None,
+                columns: int = 6) -> list:
     """A PNG strip of frames, each labelled with its frame number and phonetic context.
 
     Parameters
     ----------
     path : str or Path
-    frames : ndarray of shape (T, H, W, 3), uint8
+    frames : dict {frame number: ndarray of shape (H, W, 3), uint8}
+        The frames to show (see :func:`strip_frame_numbers`), or an array (T, H, W, 3) of
+        which :data:`STRIP_FRAMES` spread evenly are shown.
     labels : list of str, length T
         Target phone of every frame.
     indices : ndarray of shape (T,)
         Selected sample of every frame (its sequence and frame number are shown too).
     db : Database
-    n : int
-        Number of frames to show, spread evenly.
     scale : int, optional
         Pixel magnification (default: tiles at least 160 pixels wide).
     columns : int
@@ -115,9 +123,10 @@ def write_strip(path, frames, labels, indices, db, n: int = STRIP_FRAMES,
 
     from toolkit._io import write_bytes_atomic
 
-    T = len(frames)
-    show = sorted(set(np.linspace(0, T - 1, min(n, T)).round().astype(int).tolist()))
-    H, W = frames.shape[1:3]
+    if not isinstance(frames, dict):
+        frames = {k: frames[k] for k in strip_frame_numbers(len(frames))}
+    show = sorted(frames)
+    H, W = frames[show[0]].shape[:2]
     if scale is None:
         scale = max(1, int(np.ceil(160 / W)))
     tw, th = W * scale, H * scale
@@ -217,12 +226,14 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
         bar = make_bar(total=len(indices), desc="video", unit="frame",
                        disable=None if progress is None else not progress)
     t = time.perf_counter()
-    keep = [] if strip is not None else None
+    # only the strip's frames are kept, so long texts stream through in constant memory
+    wanted = set(strip_frame_numbers(len(indices))) if strip is not None else set()
+    keep = {}
 
     def frames():
         for k, f in enumerate(iter_frames(database, indices)):
-            if keep is not None:
-                keep.append(f)
+            if k in wanted:
+                keep[k] = f
             yield f
 
     def tick(n):
@@ -239,7 +250,7 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
 
     shown = None
     if strip is not None:
-        shown = write_strip(strip, np.stack(keep), targets.labels, indices, database)
+        shown = write_strip(strip, keep, targets.labels, indices, database)
 
     work = seconds["selection"] + seconds["render_and_encode"]
     return {
