@@ -176,6 +176,7 @@ def test_pruned_blocked_transitions_equal_the_dense_product(monkeypatch):
     t = _targets(["AA"] * 4 + ["M"] * 3 + ["SIL"] * 2)
     lat = build_lattice(X, os_, fn, ph, t, CostParams(n=2), dtype=np.float64)
     rng = np.random.default_rng(0)
+    monkeypatch.setattr(lattice_mod, "DIRECT_ELEMENTS", 0)
     for block in (7, 300, 1 << 16):
         monkeypatch.setattr(lattice_mod, "BLOCK_ELEMENTS", block)
         for i in range(1, lat.n_steps):
@@ -187,6 +188,10 @@ def test_pruned_blocked_transitions_equal_the_dense_product(monkeypatch):
                 np.testing.assert_allclose(best, full.min(0), rtol=1e-10, atol=1e-10)
                 np.testing.assert_allclose(full[arg, np.arange(full.shape[1])], full.min(0),
                                            rtol=1e-10, atol=1e-10)
+                sub = np.flatnonzero(rng.random(len(acc)) < 0.4)
+                b2, a2 = lat.best_transitions(i, acc[sub], prev=sub)
+                np.testing.assert_allclose(b2, full[sub].min(0), rtol=1e-10, atol=1e-10)
+                assert np.isin(a2, sub).all()
 
 
 def test_path_costs_by_hand():

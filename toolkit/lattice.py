@@ -27,6 +27,8 @@ from toolkit.errors import DatabaseError
 
 #: Elements of one block of the all-pairs computation (fits a core's L2 cache in float32).
 BLOCK_ELEMENTS = 1 << 16
+#: Below this many pairs a Viterbi step is computed whole, unpruned: fewer numpy calls.
+DIRECT_ELEMENTS = 1 << 17
 
 
 class Lattice:
@@ -170,7 +172,7 @@ class Lattice:
         np.maximum(f, 0, out=f)
         np.sqrt(f, out=f)
         g = np.full(f.shape, self.params.w_jump, dtype=self.dtype)
-        P, g_s, f_s, _ = self._sparse(i)
+        P, g_s, f_s = self._sparse(i)[:3]
         if prev is None:
             r = P
         else:
@@ -236,40 +238,48 @@ class Lattice:
         a_c = self.params.alpha_c
         wp = a_c * self.params.w_jump
 
+        if n_prev * Lb <= DIRECT_ELEMENTS:
+            best, arg = self._transitions_direct(i, a, rows, prev_pos, wp)
+            return best + off, arg
         # sparse part: the same-sequence neighbours, with their exact g and f
-        P, _, _, cc_s = self._sparse(i)
+        P, _, _, cc_s = self._sparse(i)[:4]
+        # one slot past the end holds inf, for "no neighbour" (-1) and for outside ``prev``
+        a_pad = np.full(len(A) + 1, np.inf)
         if prev_pos is None:
-            a_full = a
+            a_pad[:-1] = a
         else:
-            a_full = np.full(len(A) + 1, np.inf)
-            a_full[prev_pos] = a
-        vals = np.where(P >= 0, a_full[np.where(P >= 0, P, -1)] + cc_s, np.inf)
+            a_pad[prev_pos] = a
+        vals = a_pad[P] + cc_s
         c = vals.argmin(axis=1)
         sbest = vals[ar, c]
         sarg = P[ar, c]
 
         # upper bound per j, and the prefix of acc-sorted predecessors that can beat it
-        k0 = int(np.argmin(a))
-        X = self._X
-        f0 = np.sqrt(((X[B] - X[rows[k0]]) ** 2).sum(axis=1))
-        u = np.minimum(sbest, a[k0] + wp + a_c * f0)
         order = np.argsort(a, kind="stable")
         a_sorted = a[order]
-        need = np.searchsorted(a_sorted, u - wp, side="right")
+        Va = np.ascontiguousarray(self._Vc[rows[order]].T)
+        Ub = self._U[B]
+        f0 = Ub @ Va[:, 0]  # alpha_c^2 f^2 to the cheapest predecessor
+        np.maximum(f0, 0, out=f0)
+        np.sqrt(f0, out=f0)
+        u = np.minimum(sbest, a_sorted[0] + wp + f0)
+        # a little slack for float32 round-off; the cheapest predecessor is always kept
+        need = np.searchsorted(a_sorted, u - wp + 1e-6 * (1.0 + np.abs(u)), side="right")
+        np.maximum(need, 1, out=need)
         jorder = np.argsort(need, kind="stable")
         n_sorted = need[jorder]
-        Va = np.ascontiguousarray(self._Vc[rows[order]].T)
         acc32 = a_sorted.astype(self.dtype)
-        dbest = np.full(Lb, np.inf)
-        darg = np.zeros(Lb, dtype=np.int64)
-        s = int(np.searchsorted(n_sorted, 0, side="right"))
+        dbest = np.empty(Lb)
+        darg = np.empty(Lb, dtype=np.int64)
+        s = 0
         while s < Lb:
-            e = min(Lb, s + max(1, BLOCK_ELEMENTS // max(int(n_sorted[s]), 1)))
-            if (e - s) * int(n_sorted[e - 1]) > 2 * BLOCK_ELEMENTS:
-                e = s + max(1, BLOCK_ELEMENTS // int(n_sorted[e - 1]))
+            # rows with similar prefix lengths share a block, so little work is wasted
+            n0 = int(n_sorted[s])
+            e = int(np.searchsorted(n_sorted, max(2 * n0, n0 + 64), side="right"))
+            e = min(e, s + max(1, BLOCK_ELEMENTS // int(n_sorted[e - 1])))
             m = int(n_sorted[e - 1])
             jj = jorder[s:e]
-            S = self._U[B[jj]] @ Va[:, :m]
+            S = Ub[jj] @ Va[:, :m]
             np.maximum(S, 0, out=S)
             np.sqrt(S, out=S)
             S += acc32[:m]
@@ -285,6 +295,26 @@ class Lattice:
         best = np.where(better, sbest, dbest) + off
         arg = np.where(better, sarg, darg)
         return best, arg
+
+    def _transitions_direct(self, i, a, rows, prev_pos, wp):
+        """Unpruned min-plus step in one block, for small candidate sets (few numpy calls)."""
+        B = self.candidates(i)
+        S = self._U[B] @ self._Vc[rows].T
+        np.maximum(S, 0, out=S)
+        np.sqrt(S, out=S)
+        S += a.astype(self.dtype)
+        # the same-sequence neighbours: their true cost instead of w_p + f
+        _, _, _, _, jj, pp, ww = self._sparse(i)
+        if prev_pos is not None:
+            inv = np.full(self.n_candidates(i - 1), -1, dtype=np.int64)
+            inv[prev_pos] = np.arange(len(prev_pos))
+            q = inv[pp]
+            keep = q >= 0
+            jj, pp, ww = jj[keep], q[keep], ww[keep]
+        S[jj, pp] = a[pp] + ww - wp
+        k = S.argmin(axis=1)
+        best = S[np.arange(len(B)), k].astype(np.float64) + wp
+        return best, (k if prev_pos is None else prev_pos[k])
 
     # --- costs of a given path ------------------------------------------------------------
     def path_costs(self, positions) -> dict:
@@ -346,7 +376,8 @@ class Lattice:
         """Same-sequence neighbours of step i's candidates among step i-1's.
 
         Returns ``P`` (L_i, 2p-1) positions in candidates(i-1) (-1: none), their raw g and
-        f, and the weighted ``alpha_c * (g + f)`` (inf where there is no neighbour).
+        f, the weighted ``alpha_c * (g + f)`` (inf where there is no neighbour), and the same
+        as flat lists of the existing pairs: rows j, previous positions k, weighted costs.
         """
         key = self._pair(i)
         hit = self._sparse_cache.get(key)
@@ -354,19 +385,21 @@ class Lattice:
             return hit
         A = self.candidates(i - 1)
         B = self.candidates(i)
-        N = len(self.os)
-        posA = np.full(N + 1, -1, dtype=np.int64)
-        posA[A] = np.arange(len(A))
-        P = posA[self._nbr[B]]
+        La = len(A)
+        nb = self._nbr[B]
+        # candidate arrays are sorted by sample index, so a binary search finds positions
+        pos = np.searchsorted(A, nb)
+        np.minimum(pos, La - 1, out=pos)
+        P = np.where(A[pos] == nb, pos, -1)
         jj, cc_ = np.nonzero(P >= 0)
         g = np.zeros(P.shape, dtype=self.dtype)
         f = np.zeros(P.shape, dtype=self.dtype)
         g[jj, cc_] = self._g_col[cc_]
-        X = np.asarray(self.features)
+        X = self._X
         f[jj, cc_] = _costs.f_cost(X[B[jj]], X[A[P[jj, cc_]]])
         w = np.full(P.shape, np.inf)
         w[jj, cc_] = self.params.alpha_c * (self._g_col[cc_] + f[jj, cc_].astype(np.float64))
-        out = (P, g, f, w)
+        out = (P, g, f, w, jj, P[jj, cc_], w[jj, cc_])
         self._sparse_cache[key] = out
         return out
 
