@@ -14,7 +14,7 @@ from toolkit.phones import ARPABET, DEFAULT_INVENTORY
 from toolkit.speaker import (ARTICULATION_NAMES, NEUTRAL, make_corpus, phone_targets,
                              pose_matrix, render_mouth, trajectory)
 from toolkit.speaker import text as text_mod
-from toolkit.speaker.durations import time_sentence
+from toolkit.speaker.durations import LEADING_SILENCE, TRAILING_SILENCE, time_sentence
 from toolkit.speaker.render import render_clean
 
 SIZE = 32
@@ -81,7 +81,7 @@ def test_sentences_start_and_end_with_silence_and_pause_between_phrases(corpus):
         labels = [DEFAULT_INVENTORY[i] for i in seg["phone"][sel]]
         dur = seg["end"][sel] - seg["start"][sel]
         assert labels[0] == labels[-1] == "SIL"
-        assert dur[0] >= 0.25 and dur[-1] >= 0.3
+        assert dur[0] >= LEADING_SILENCE[0] and dur[-1] >= TRAILING_SILENCE[0] > 0.2
         assert labels.count("SP") == corpus.sequence_texts[os_].count(",")
         assert "SIL" not in labels[1:-1]
 

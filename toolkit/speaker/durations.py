@@ -36,8 +36,8 @@ RATE_SIGMA = 0.15           # log-normal spread of the speaking rate between sen
 RATE_RANGE = (0.72, 1.4)    # speaking rate relative to neutral (>1 is faster)
 RATE_DRIFT = 0.06           # relative drift of the rate inside a sentence
 MIN_PHONE = 0.025           # seconds
-LEADING_SILENCE = (0.25, 0.6)
-TRAILING_SILENCE = (0.3, 0.7)
+LEADING_SILENCE = (0.2, 0.5)
+TRAILING_SILENCE = (0.25, 0.55)
 PAUSE = (0.12, 0.3)
 
 

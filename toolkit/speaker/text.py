@@ -21,7 +21,8 @@ ADJECTIVES = (
     "thin", "thick", "tall", "quiet", "noisy", "loud", "proud", "smooth", "usual", "cheerful",
     "jolly", "royal", "strong", "long", "wet", "cool", "blue", "green", "fresh", "pleasant",
     "famous", "gentle", "early", "lazy", "busy", "bright", "warm", "careful", "foolish",
-    "beautiful", "shiny", "golden", "wooden", "simple", "modest", "open",
+    "beautiful", "shiny", "golden", "wooden", "simple", "modest", "open", "healthy",
+    "thirsty", "amazing", "hungry",
 )
 NOUNS = (
     "boy", "girl", "dog", "cat", "horse", "mouse", "bird", "king", "judge", "child", "woman",
@@ -30,7 +31,8 @@ NOUNS = (
     "garage", "treasure", "village", "town", "garden", "river", "mountain", "window", "boat",
     "wolf", "cloud", "apple", "orange", "sugar", "letter", "picture", "measure", "cheese",
     "fish", "machine", "flower", "bridge", "shoe", "moon", "voice", "wood", "hook", "bell",
-    "feather", "thumb", "path", "yard", "beach", "valley", "engine",
+    "feather", "thumb", "path", "yard", "beach", "valley", "engine", "song", "wing",
+    "painting", "evening", "bath", "tooth", "cloth", "thunder", "goat", "hill", "hat",
 )
 NAMES = ("peter", "mary", "bob", "judy", "thomas", "sophie", "martin", "olivia", "joe",
          "victor", "ruth", "george", "zoe", "hugh")
