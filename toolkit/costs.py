@@ -264,13 +264,24 @@ def target_costs(M, target_ctx, cand_ctx, v) -> np.ndarray:
     ndarray of shape (G, L)
         ``TC[g, l] = sum_t v_t M[target_ctx[g, t], cand_ctx[l, t]]`` (alpha_t not applied).
     """
-    target_ctx = np.asarray(target_ctx)
-    cand_ctx = np.asarray(cand_ctx)
-    out = np.zeros((target_ctx.shape[0], cand_ctx.shape[0]), dtype=float)
-    for t in range(len(v)):
-        # one gather per context offset: rows of M for the targets, columns for candidates
-        out += v[t] * M[target_ctx[:, t]][:, cand_ctx[:, t]]
-    return out
+    import scipy.sparse as sp
+
+    target_ctx = np.asarray(target_ctx, dtype=np.int64)
+    cand_ctx = np.asarray(cand_ctx, dtype=np.int64)
+    M = np.asarray(M, dtype=np.float64)
+    K = M.shape[0]
+    w = len(v)
+    G, L = target_ctx.shape[0], cand_ctx.shape[0]
+    if G == 0 or L == 0:
+        return np.zeros((G, L))
+    # TC = W @ H.T with W[g, t*K + p] = v_t M[target_ctx[g, t], p] and H the one-hot
+    # encoding of the candidates' contexts (w ones per row): one sparse product in C
+    # instead of w gathers of (G, L) arrays
+    offs = np.arange(w) * K
+    H = sp.csr_matrix((np.ones(L * w), (cand_ctx + offs).ravel(), np.arange(0, L * w + 1, w)),
+                      shape=(L, w * K))
+    W = (np.asarray(v, dtype=np.float64)[None, :, None] * M[target_ctx]).reshape(G, w * K)
+    return np.ascontiguousarray((H @ W.T).T)
 
 
 # ------------------------------------------------------------------------------------------
@@ -375,8 +386,8 @@ def phone_distance_matrix(features, phone, n_phones: int, inventory=None) -> np.
                          f"got {features.shape}")
     d = features.shape[1]
     counts = np.bincount(phone, minlength=n_phones)[:n_phones].astype(float)
-    sums = np.zeros((n_phones, d))
-    np.add.at(sums, phone, features)
+    sums = np.stack([np.bincount(phone, weights=features[:, c], minlength=n_phones)[:n_phones]
+                     for c in range(d)], axis=1) if d else np.zeros((n_phones, 0))
     have = counts > 0
     means = np.zeros((n_phones, d))
     means[have] = sums[have] / counts[have, None]

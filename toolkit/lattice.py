@@ -75,12 +75,13 @@ class Lattice:
         q = np.asarray(features, dtype=np.float64)
         q = q - q.mean(axis=0) if len(q) else q
         sq = np.einsum("ij,ij->i", q, q)
-        ones = np.ones((len(q), 1))
-        self._U = np.ascontiguousarray(np.hstack([q, sq[:, None], ones]), dtype=self.dtype)
-        v0 = np.hstack([-2 * q, ones, sq[:, None]])
-        self._V0 = np.ascontiguousarray(v0, dtype=self.dtype)
+        n, d = q.shape
+        self._U = np.empty((n, d + 2), dtype=self.dtype)
+        self._U[:, :d], self._U[:, d], self._U[:, d + 1] = q, sq, 1.0
+        self._V0 = np.empty((n, d + 2), dtype=self.dtype)
+        self._V0[:, :d], self._V0[:, d], self._V0[:, d + 1] = -2.0 * q, 1.0, sq
         # alpha_c^2 folded in: sqrt(alpha_c^2 d^2) = alpha_c f with no extra pass
-        self._Vc = np.ascontiguousarray(v0 * a_c * a_c, dtype=self.dtype)
+        self._Vc = self._V0 * self.dtype.type(a_c * a_c)
 
         self._deltas, g_col = _costs.g_offsets(params)
         self._g_col = g_col
@@ -134,14 +135,14 @@ class Lattice:
     def target_costs(self, i: int, weighted: bool = False) -> np.ndarray:
         """Target costs of the candidates of step ``i``, shape ``(L_i,)``.
 
-        Raw ``TC`` (float64) by default; ``weighted=True`` gives ``alpha_t * TC`` in the
-        lattice's dtype, the term the objective adds.
+        Raw ``TC`` by default; ``weighted=True`` gives ``alpha_t * TC``, the term the
+        objective adds. Both float64.
         """
         if not weighted:
             return self._tcs[i]
         w = self._wtcs[i]
         if w is None:
-            w = self._wtcs[i] = (self.params.alpha_t * self._tcs[i]).astype(self.dtype)
+            w = self._wtcs[i] = self.params.alpha_t * self._tcs[i]
         return w
 
     def concat_costs(self, i: int, prev=None, *, parts: bool = False):
@@ -217,7 +218,9 @@ class Lattice:
         ``u[j]`` of ``best[j]``; ``u[j]`` is the better of the best neighbour and the
         cheapest-``acc`` predecessor ``k0``. The predecessors are sorted by ``acc``, so each
         ``j`` needs only a prefix of them; rows are grouped by prefix length. The result is
-        the exact minimum (no approximation), at a fraction of the pairs.
+        the exact minimum (no approximation), at a fraction of the pairs. Steps with fewer
+        than ``DIRECT_ELEMENTS`` pairs are computed whole in one block instead, where the
+        bookkeeping would cost more than it saves.
         """
         self._check_step(i)
         A = self.candidates(i - 1)
@@ -416,6 +419,7 @@ def _neighbour_table(os, fn, deltas) -> np.ndarray:
     """
     os = np.asarray(os, dtype=np.int64)
     fn = np.asarray(fn, dtype=np.int64)
+    deltas = np.asarray(deltas, dtype=np.int64)
     N = len(os)
     if N == 0:
         return np.zeros((0, len(deltas)), dtype=np.int64)
@@ -423,11 +427,19 @@ def _neighbour_table(os, fn, deltas) -> np.ndarray:
     key = os * span + (fn - fn.min())
     order = np.argsort(key, kind="stable")
     skey = key[order]
-    want = key[:, None] - np.asarray(deltas)[None, :]
-    k = np.searchsorted(skey, want)
-    k = np.minimum(k, N - 1)
-    found = skey[k] == want
-    return np.where(found, order[k], N)
+    want = skey[:, None] - deltas[None, :]
+    # frames are nearly always consecutive, so the neighbour usually sits delta places away
+    # in sorted order; binary search only for the rest (gaps, sequence ends)
+    k = np.clip(np.arange(N)[:, None] - deltas[None, :], 0, N - 1)
+    hit = skey[k] == want
+    miss = np.nonzero(~hit)
+    if miss[0].size:
+        kk = np.minimum(np.searchsorted(skey, want[miss]), N - 1)
+        k[miss] = kk
+        hit[miss] = skey[kk] == want[miss]
+    out = np.empty((N, len(deltas)), dtype=np.int64)
+    out[order] = np.where(hit, order[k], N)
+    return out
 
 
 def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(),
