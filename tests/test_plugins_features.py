@@ -1,0 +1,265 @@
+"""The built-in feature plugins: conformance checks, scikit-learn's own checks, and what each
+plugin promises beyond the contract (PCA and LLE against scikit-learn, out-of-sample LLE,
+a reproducible and reloadable autoencoder, clear errors for missing dependencies)."""
+
+from __future__ import annotations
+
+import importlib.util
+import pickle
+import sys
+
+import numpy as np
+import pytest
+from sklearn.utils.estimator_checks import parametrize_with_checks as sklearn_checks
+
+from toolkit.errors import MissingDependencyError, PluginError
+from toolkit.testing import parametrize_with_checks
+from toolkit.testing.features import make_check_images
+from toolkit_plugins.autoencoder import AutoencoderFeatures
+from toolkit_plugins.lle import LLEFeatures, bottom_eigenvectors, lle_matrix
+from toolkit_plugins.pca import PCAFeatures
+from toolkit_plugins.umap_ import UMAPFeatures
+
+# Small settings keep the conformance run to seconds; the checks clone these, parameters
+# included, so they test exactly these configurations.
+BUILTINS = [PCAFeatures(), LLEFeatures(), UMAPFeatures(n_epochs=30),
+            AutoencoderFeatures(epochs=2)]
+
+
+@parametrize_with_checks(BUILTINS)
+def test_builtin_plugins_pass_the_conformance_checks(obj, check):
+    check()
+
+
+# --- scikit-learn's own estimator checks ----------------------------------------------
+# Our extractors take uint8 images (n, h, w, 3); scikit-learn's data checks feed 2-D float
+# X (n_samples, n_features). Those checks are expected to fail, each for the reason below;
+# the API checks (cloning, parameters, repr, tags, unfitted errors) must pass.
+_TWO_D = ("feeds 2-D X (n_samples, n_features); a FeatureExtractor takes uint8 images "
+          "(n, h, w, 3) by contract and rejects 2-D input with a ValueError")
+_MESSAGE = ("expects scikit-learn's wording for bad 2-D input; ours rejects the 2-D array "
+            "first, with a message naming the image contract")
+SKLEARN_EXPECTED_FAILURES = {
+    **{name: _TWO_D for name in (
+        "check_fit_score_takes_y", "check_estimators_overwrite_params",
+        "check_dont_overwrite_parameters", "check_estimators_fit_returns_self",
+        "check_readonly_memmap_input", "check_n_features_in_after_fitting",
+        "check_estimators_dtypes", "check_dtype_object", "check_pipeline_consistency",
+        "check_estimators_pickle", "check_f_contiguous_array_estimator",
+        "check_transformer_data_not_an_array", "check_transformer_general",
+        "check_transformer_preserve_dtypes", "check_methods_sample_order_invariance",
+        "check_methods_subset_invariance", "check_dict_unchanged", "check_fit_idempotent",
+        "check_fit_check_is_fitted", "check_n_features_in", "check_fit2d_predict1d")},
+    **{name: _MESSAGE for name in (
+        "check_complex_data", "check_estimators_empty_data_messages", "check_fit2d_1sample",
+        "check_fit2d_1feature", "check_positive_only_tag_during_fit")},
+    "check_estimators_nan_inf": "uint8 images cannot hold NaN or inf; the float 2-D X it "
+                                "passes is refused for its shape before any NaN test",
+    "check_estimator_sparse_tag": "sparse 2-D input is not images; refused for its shape",
+    "check_estimator_sparse_array": "sparse 2-D input is refused for its shape, and the "
+                                    "message names the image contract, not sparsity",
+    "check_estimator_sparse_matrix": "as check_estimator_sparse_array",
+}
+
+
+@sklearn_checks([PCAFeatures(), LLEFeatures(), UMAPFeatures(), AutoencoderFeatures(epochs=1)],
+                expected_failed_checks=lambda est: SKLEARN_EXPECTED_FAILURES, xfail_strict=True)
+def test_builtin_plugins_with_sklearn_estimator_checks(estimator, check):
+    check(estimator)
+
+
+# --- PCA ------------------------------------------------------------------------------
+
+
+def test_pca_matches_sklearn_exact_pca():
+    from sklearn.decomposition import PCA
+
+    images = make_check_images(120, size=16)
+    ours = PCAFeatures(n_components=5).fit(images)
+    ref = PCA(5, svd_solver="full").fit(images.reshape(120, -1) / 255.0)
+    np.testing.assert_allclose(ours.explained_variance_, ref.explained_variance_, rtol=1e-4)
+    np.testing.assert_allclose(ours.explained_variance_ratio_, ref.explained_variance_ratio_,
+                               rtol=1e-4)
+    cosines = np.abs(np.sum(ours.components_ * ref.components_, axis=1))
+    np.testing.assert_allclose(cosines, 1.0, atol=1e-4)
+    y = ours.transform(images)
+    np.testing.assert_allclose(np.abs(y), np.abs(ref.transform(images.reshape(120, -1) / 255)),
+                               atol=1e-4)
+
+
+def test_pca_rejects_more_components_than_images():
+    with pytest.raises(ValueError, match="n_components=50 must be between 1 and"):
+        PCAFeatures(n_components=50).fit(make_check_images(20))
+
+
+# --- LLE ------------------------------------------------------------------------------
+
+
+def test_lle_solver_matches_sklearn_dense_lle_on_the_same_input():
+    from scipy.linalg import subspace_angles
+    from sklearn.manifold import LocallyLinearEmbedding
+
+    images = make_check_images(300, size=16)
+    ours = LLEFeatures(n_components=4, n_neighbors=12, pca_components=0).fit(images)
+    x = images.reshape(300, -1) / 255.0
+    ref = LocallyLinearEmbedding(n_neighbors=12, n_components=4, eigen_solver="dense",
+                                 reg=1e-3).fit(x)
+    angles = np.degrees(subspace_angles(ours.embedding_, ref.embedding_))
+    assert angles.max() < 1.0, angles
+    # the reconstruction error (LLE's own objective) must not be worse than the exact one
+    assert ours.reconstruction_error_ <= ref.reconstruction_error_ * (1 + 1e-3) + 1e-12
+
+
+def test_lle_arpack_and_dense_solvers_agree():
+    images = make_check_images(200, size=16)
+    a = LLEFeatures(n_components=3, eigen_solver="arpack").fit(images)
+    b = LLEFeatures(n_components=3, eigen_solver="dense").fit(images)
+    np.testing.assert_allclose(a.eigenvalues_, b.eigenvalues_, rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(a.embedding_, b.embedding_, atol=1e-5)
+
+
+def test_lle_embedding_is_orthogonal_to_the_constant_vector():
+    y = LLEFeatures(n_components=4).fit(make_check_images(150)).embedding_
+    np.testing.assert_allclose(y.sum(axis=0), 0.0, atol=1e-8)
+    np.testing.assert_allclose(y.T @ y, np.eye(4), atol=1e-8)
+
+
+def test_lle_out_of_sample_maps_a_training_image_near_its_own_coordinates():
+    images = make_check_images(200)
+    lle = LLEFeatures(n_components=3).fit(images)
+    y = lle.transform(images[50:60])
+    err = np.linalg.norm(y - lle.embedding_[50:60], axis=1)
+    step = np.linalg.norm(np.diff(lle.embedding_, axis=0), axis=1)
+    assert np.median(err) < np.median(step)
+
+
+def test_lle_fit_transform_returns_the_embedding():
+    images = make_check_images(100)
+    lle = LLEFeatures(n_components=3)
+    np.testing.assert_array_equal(lle.fit_transform(images), lle.embedding_)
+
+
+def test_lle_warns_when_the_neighbour_graph_is_disconnected():
+    a = make_check_images(60, seed=1)
+    b = (255 - make_check_images(60, seed=2) // 4).astype(np.uint8)  # far from a
+    with pytest.warns(RuntimeWarning, match="2 disconnected parts.*increase n_neighbors"):
+        lle = LLEFeatures(n_components=3, n_neighbors=8).fit(np.concatenate([a, b]))
+    assert lle.n_graph_components_ == 2
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"n_neighbors": 200}, "n_neighbors=200 must be at least 1 and below"),
+    ({"eigen_solver": "lobpcg"}, "eigen_solver must be one of"),
+    ({"n_components": 79}, "n_components=79 must be between 1 and"),
+])
+def test_lle_rejects_bad_parameters(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        LLEFeatures(**kwargs).fit(make_check_images(80))
+
+
+def test_lle_matrix_annihilates_constants():
+    w = np.full((5, 2), 0.5)
+    ind = np.array([[1, 2], [0, 2], [1, 3], [2, 4], [3, 0]])
+    m = lle_matrix(w, ind)
+    np.testing.assert_allclose(m @ np.ones(5), 0.0, atol=1e-12)
+    vecs, vals = bottom_eigenvectors(m, 2, solver="dense")
+    np.testing.assert_allclose(np.ones(5) @ vecs, 0.0, atol=1e-10)
+    assert np.all(np.diff(vals) >= -1e-12)
+
+
+# --- UMAP -----------------------------------------------------------------------------
+
+
+def test_umap_missing_dependency_names_the_extra(monkeypatch):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "umap" else real(name, *a))
+    with pytest.raises(MissingDependencyError) as info:
+        UMAPFeatures().fit(make_check_images(40))
+    assert "pip install 'toolkit[umap]'" in str(info.value)
+    assert "the 'umap' feature space" in str(info.value)
+
+
+def test_umap_same_seed_same_embedding_and_out_of_sample():
+    images = make_check_images(60)
+    a = UMAPFeatures(n_components=2, n_epochs=30, random_state=3)
+    ya = a.fit_transform(images[:50])
+    yb = UMAPFeatures(n_components=2, n_epochs=30, random_state=3).fit_transform(images[:50])
+    np.testing.assert_array_equal(ya, yb)
+    assert a.transform(images[50:]).shape == (10, 2)
+
+
+# --- autoencoder ----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fitted_ae():
+    return AutoencoderFeatures(n_components=4, epochs=3).fit(make_check_images(100))
+
+
+def test_autoencoder_is_deterministic_for_a_seed(fitted_ae):
+    images = make_check_images(100)
+    again = AutoencoderFeatures(n_components=4, epochs=3).fit(images)
+    np.testing.assert_array_equal(again.transform(images), fitted_ae.transform(images))
+    other = AutoencoderFeatures(n_components=4, epochs=3, random_state=1).fit(images)
+    assert not np.allclose(other.transform(images), fitted_ae.transform(images))
+
+
+def test_autoencoder_training_lowers_the_loss():
+    ae = AutoencoderFeatures(n_components=4, epochs=6).fit(make_check_images(100))
+    assert ae.loss_curve_[-1] < ae.loss_curve_[0]
+
+
+def test_autoencoder_restores_torch_global_settings():
+    import torch
+
+    threads, det = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    state = torch.random.get_rng_state()
+    AutoencoderFeatures(n_components=2, epochs=1, n_threads=1).fit(make_check_images(40))
+    assert torch.get_num_threads() == threads
+    assert torch.are_deterministic_algorithms_enabled() == det
+    assert torch.equal(torch.random.get_rng_state(), state)
+
+
+def test_autoencoder_weights_round_trip_with_weights_only(fitted_ae, tmp_path):
+    import torch
+
+    path = tmp_path / "ae.pt"
+    fitted_ae.save_weights(path)
+    blob = torch.load(path, weights_only=True)  # loads without unpickling any code
+    assert set(blob["encoder"]) == set(fitted_ae.encoder_.state_dict())
+    loaded = AutoencoderFeatures.load_weights(path)
+    assert loaded.get_params() == fitted_ae.get_params()
+    images = make_check_images(20, seed=5)
+    np.testing.assert_array_equal(loaded.transform(images), fitted_ae.transform(images))
+
+
+def test_autoencoder_load_rejects_a_foreign_file(tmp_path):
+    import torch
+
+    path = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, path)
+    with pytest.raises(PluginError, match="not an autoencoder weights file"):
+        AutoencoderFeatures.load_weights(path)
+
+
+def test_autoencoder_pickle_round_trip(fitted_ae):
+    images = make_check_images(20, seed=5)
+    copy = pickle.loads(pickle.dumps(fitted_ae))
+    np.testing.assert_array_equal(copy.transform(images), fitted_ae.transform(images))
+
+
+def test_autoencoder_reconstructs_images_of_its_working_size(fitted_ae):
+    out = fitted_ae.reconstruct(make_check_images(5))
+    assert out.shape == (5, 32, 32, 3) and out.dtype == np.uint8
+
+
+def test_autoencoder_rejects_image_size_not_multiple_of_8():
+    with pytest.raises(ValueError, match="image_size must be a positive multiple of 8"):
+        AutoencoderFeatures(image_size=30).fit(make_check_images(20))
+
+
+def test_autoencoder_missing_torch_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch", None)  # makes `import torch` fail
+    with pytest.raises(MissingDependencyError, match=r"pip install 'toolkit\[torch\]'"):
+        AutoencoderFeatures().fit(make_check_images(20))
