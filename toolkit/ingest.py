@@ -246,57 +246,10 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     align = read_alignment(alignment, tier=tier, inventory=inventory)
     _check_duration(align, alignment, video, n, fps)
 
-    # --- facial points ----------------------------------------------------------------
-    if landmarks is not None:
-        fp = read_landmarks(landmarks, min_confidence=min_confidence)
-        if len(fp) != n:
-            raise IngestError(
-                f"{landmarks}: {len(fp)} frames of landmarks, but the video {video} has {n} "
-                "frames; the landmarks must come from this video, one row per frame"
-            )
-    else:
-        tracker = FaceTracker()
-        count = 0
-        for img in bar(iter_frames(video), total=n, desc="tracking the head", disable=disable,
-                       unit="frame"):
-            tracker.update(img)
-            count += 1
-        _check_decoded(video, count, n)
-        fp = tracker.result()
-    if not fp.ok.any():
-        why = Counter(r for r in fp.reasons if r).most_common(1)
-        raise IngestError(f"{landmarks or video}: no frame has usable facial points "
-                          f"({why[0][0] if why else 'no face'}); nothing to ingest")
-
-    # --- head pose ------------------------------------------------------------------------
-    ok = fp.ok.copy()
-    reasons = list(fp.reasons)
-    tpl = face_template(fp.stable, ok, fp.left_idx, fp.right_idx)
-    c, t, res = fit_poses(fp.stable, ok, tpl)
-    iod = np.abs(c)
-    for i in np.flatnonzero(ok):
-        if not np.isfinite(c[i]) or res[i] > MAX_SHAPE_RESIDUAL * iod[i]:
-            ok[i] = False
-            reasons[i] = "points do not fit the face shape"
-    if not ok.any():
-        raise IngestError(f"{landmarks or video}: the facial points fit no consistent face "
-                          "shape in any frame")
-    if ok.sum() < fp.ok.sum():
-        # Outliers were dropped: refit the template on the clean frames.
-        tpl = face_template(fp.stable, ok, fp.left_idx, fp.right_idx)
-        c, t, res = fit_poses(fp.stable, ok, tpl)
-    mouth_pts = None
-    if fp.lips is not None:
-        mouth_pts = fp.lips.mean(axis=1)
-    elif fp.mouth is not None:
-        mouth_pts = fp.mouth
-    if mouth_pts is not None:
-        face = (mouth_pts[ok] - t[ok]) / c[ok]
-        mouth = complex(np.median(face.real), np.median(face.imag))
-    else:
-        mouth = complex(0.0, DEFAULT_MOUTH_DROP)
-    raw = mouth_poses(c, t, mouth, size, iod_fraction)
-    poses = smooth_poses(raw, ok, sigma=smooth)
+    # --- facial points and head pose --------------------------------------------------
+    fp = _facial_points(video, landmarks, n, min_confidence, bar, disable)
+    ok, reasons, poses, res, mouth = _head_pose(fp, landmarks or video, size, iod_fraction,
+                                                smooth)
     usable = usable_background(ok, max_gap) if background else np.zeros(n, bool)
 
     # --- cut the mouths, keep the background ---------------------------------------------
@@ -389,6 +342,79 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         "warnings": warnings,
     }
     return summary
+
+
+def _facial_points(video, landmarks, n, min_confidence, bar, disable) -> FacePoints:
+    """Points of every frame, from the landmarks file or the built-in tracker."""
+    if landmarks is not None:
+        fp = read_landmarks(landmarks, min_confidence=min_confidence)
+        if len(fp) != n:
+            raise IngestError(
+                f"{landmarks}: {len(fp)} frames of landmarks, but the video {video} has {n} "
+                "frames; the landmarks must come from this video, one row per frame"
+            )
+    else:
+        tracker = FaceTracker()
+        count = 0
+        for img in bar(iter_frames(video), total=n, desc="tracking the head", disable=disable,
+                       unit="frame"):
+            tracker.update(img)
+            count += 1
+        _check_decoded(video, count, n)
+        fp = tracker.result()
+    if not fp.ok.any():
+        why = Counter(r for r in fp.reasons if r).most_common(1)
+        raise IngestError(f"{landmarks or video}: no frame has usable facial points "
+                          f"({why[0][0] if why else 'no face'}); nothing to ingest")
+    return fp
+
+
+def _head_pose(fp: FacePoints, where, size, iod_fraction, smooth):
+    """Smoothed mouth poses of every frame, and which frames are good.
+
+    Returns
+    -------
+    ok : bool ndarray of shape (n_frames,)
+        Good frames: points found and consistent with the sequence's face shape.
+    reasons : list of str
+        Why each bad frame failed.
+    poses : ndarray of shape (n_frames, 4)
+        Smoothed ``(cx, cy, scale, angle)``, interpolated across bad frames.
+    residual : ndarray of shape (n_frames,)
+        RMS misfit of the points to the face shape (image pixels).
+    mouth : complex
+        The mouth centre in the face frame.
+    """
+    ok = fp.ok.copy()
+    reasons = list(fp.reasons)
+    tpl = face_template(fp.stable, ok, fp.left_idx, fp.right_idx)
+    c, t, res = fit_poses(fp.stable, ok, tpl)
+    iod = np.abs(c)
+    for i in np.flatnonzero(ok):
+        if not np.isfinite(c[i]) or res[i] > MAX_SHAPE_RESIDUAL * iod[i]:
+            ok[i] = False
+            reasons[i] = "points do not fit the face shape"
+    if not ok.any():
+        raise IngestError(f"{where}: the facial points fit no consistent face shape in any "
+                          "frame")
+    if ok.sum() < fp.ok.sum():
+        # Outliers were dropped: refit the template on the clean frames.
+        tpl = face_template(fp.stable, ok, fp.left_idx, fp.right_idx)
+        c, t, res = fit_poses(fp.stable, ok, tpl)
+    mouth_pts = None
+    if fp.lips is not None:
+        mouth_pts = fp.lips.mean(axis=1)
+    elif fp.mouth is not None:
+        mouth_pts = fp.mouth
+    if mouth_pts is not None:
+        # The median over the sequence: a fixed point of the face, so the crop follows the
+        # head and not the jaw.
+        face = (mouth_pts[ok] - t[ok]) / c[ok]
+        mouth = complex(np.median(face.real), np.median(face.imag))
+    else:
+        mouth = complex(0.0, DEFAULT_MOUTH_DROP)
+    raw = mouth_poses(c, t, mouth, size, iod_fraction)
+    return ok, reasons, smooth_poses(raw, ok, sigma=smooth), res, mouth
 
 
 def _check_duration(align, alignment, video, n, fps):

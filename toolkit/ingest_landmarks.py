@@ -33,8 +33,8 @@ Three sources give the same :class:`FacePoints` (one row per video frame):
   from the images (:func:`toolkit.ingest_pose.image_geometry`).
 * The **built-in detector** (:class:`FaceTracker`): scikit-image's LBP frontal-face cascade
   (OpenCV 5 no longer ships the Haar cascades or ``cv2.CascadeClassifier``) finds the face in
-  the first frame where there is one; the eyes are the darkest blobs in the eye windows of
-  the face box, the mouth centre is the centre of the reddest blob (CIE Lab a*) 0.6-1.8
+  the first frame where there is one; the eyes are the best level pair of dark blobs with
+  bright sclera beside them in the box's upper part, the mouth centre is the centre of the reddest blob (CIE Lab a*) 0.6-1.8
   inter-ocular distances below the eyes, else 0.95 IOD below them, and the nose is put 0.6
   IOD below the eyes (approximate: these set where the crop sits, not how it moves). The
   head is then *tracked*: corners of the eye and nose region of that reference frame are
@@ -361,11 +361,15 @@ class FaceTracker:
         def at(p):
             return complex(x + p[0] * bw, y + p[1] * bh)
 
-        left = self._refine_eye(gray, at(BOX_LEFT_EYE), bw)
-        right = self._refine_eye(gray, at(BOX_RIGHT_EYE), bw)
+        pair = self._find_eyes(gray, (x, y, bw, bh))
+        if pair is None:
+            left = self._refine_eye(gray, at(BOX_LEFT_EYE), bw)
+            right = self._refine_eye(gray, at(BOX_RIGHT_EYE), bw)
+        else:
+            left, right = pair
         iod = abs(right - left)
-        # A refined pair that is implausible for this box falls back to the proportions.
-        if not (0.25 * bw < iod < 0.55 * bw) or abs((right - left).imag) > 0.2 * bw:
+        # A pair that is implausible for this box falls back to the proportions.
+        if not (0.25 * bw < iod < 0.6 * bw) or abs((right - left).imag) > 0.2 * bw:
             left, right = at(BOX_LEFT_EYE), at(BOX_RIGHT_EYE)
         mid, e = (left + right) / 2, right - left
         down = 1j * e  # perpendicular to the eye line, pointing down the face
@@ -412,6 +416,50 @@ class FaceTracker:
         u = np.interp(cx, np.arange(uu.shape[1]), uu[0])
         v = np.interp(cy, np.arange(vv.shape[0]), vv[:, 0])
         return mid + iod * rot * complex(u, v)
+
+    @staticmethod
+    def _find_eyes(gray, box):
+        """The image-left and image-right eye centres in a face box, or None.
+
+        An eye is a dark blob (iris, pupil) with bright sclera beside it: candidates are the
+        local minima of the smoothed image, scored by how much darker they are than the
+        brightest point within a tenth of the box to either side (nostrils and eyebrows sit
+        in skin, which is darker than sclera). The best-scoring pair that is level (within
+        0.12 of the box width) and 0.25-0.6 box widths apart wins. The search starts 0.15
+        box heights above the box, because the cascade's box sometimes sits low.
+        """
+        import cv2
+
+        x, y, bw, bh = box
+        h, w = gray.shape
+        x0, x1 = max(0, int(x + 0.05 * bw)), min(w, int(x + 0.95 * bw))
+        y0, y1 = max(0, int(y - 0.15 * bh)), min(h, int(y + 0.6 * bh))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        g = cv2.GaussianBlur(gray[y0:y1, x0:x1].astype(np.float32), (0, 0), max(1.0, bw / 80))
+        k = max(3, int(bw / 10) | 1)
+        bright = cv2.dilate(g, np.ones((1, k), np.uint8))
+        score = bright - g
+        minima = (g <= cv2.erode(g, np.ones((5, 5), np.uint8))) & (score > 5)
+        ys, xs = np.nonzero(minima)
+        if len(xs) < 2:
+            return None
+        sc = score[ys, xs]
+        cx = x + bw / 2 - x0
+        cand = []
+        for side in (xs < cx, xs >= cx):
+            idx = np.flatnonzero(side)
+            cand.append(idx[np.argsort(-sc[idx])[:8]])
+        best, best_s = None, -np.inf
+        for i in cand[0]:
+            for j in cand[1]:
+                dx, dy = xs[j] - xs[i], abs(ys[j] - ys[i])
+                if 0.25 * bw < dx < 0.6 * bw and dy < 0.12 * bw and sc[i] + sc[j] > best_s:
+                    best, best_s = (i, j), sc[i] + sc[j]
+        if best is None:
+            return None
+        i, j = best
+        return complex(x0 + xs[i], y0 + ys[i]), complex(x0 + xs[j], y0 + ys[j])
 
     @staticmethod
     def _refine_eye(gray, guess, bw):
