@@ -222,6 +222,8 @@ def test_from_database_remaps_and_checks_fps(random_db):
     t2 = targets_from_phones(["AA"], [0.2], 50.0, INV)
     with pytest.raises(DatabaseError, match="50 fps"):
         Lattice.from_database(random_db, X, t2)
+    with pytest.raises(DatabaseError, match=f"{len(X) - 1} feature vectors for the {len(X)}"):
+        Lattice.from_database(random_db, X[:-1], t)
 
 
 def test_float32_lattice_reports_exact_path_costs():

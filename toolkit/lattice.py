@@ -97,8 +97,9 @@ class Lattice:
         Parameters
         ----------
         db : Database
-        features : ndarray of shape (len(db), d)
-            Scaled feature vectors of every sample of ``db``.
+        features : ndarray of shape (len(db), d), or a FeatureSpace
+            Scaled feature vectors of every sample of ``db`` (a fitted
+            :class:`~toolkit.features.FeatureSpace` stands for its ``features``).
         targets : Targets
             Sampled at ``db.fps``; remapped to ``db.inventory`` by label.
         params : CostParams or dict, optional
@@ -109,6 +110,10 @@ class Lattice:
             raise DatabaseError(f"targets were sampled at {targets.fps:g} fps but "
                                 f"{db.path or 'the database'} is at {db.fps:g} fps; sample "
                                 "them at the database's frame rate")
+        features = getattr(features, "features", features)
+        if len(features) != len(db):
+            raise DatabaseError(f"{len(features)} feature vectors for the {len(db)} samples of "
+                                f"{db.path or 'the database'}; fit the feature space on it")
         return build_lattice(features, db.os, db.fn, db.phone, targets.remap(db.inventory),
                              params, exclude_os=exclude_os, inventory=db.inventory, **kw)
 
