@@ -37,7 +37,7 @@ def test_train_end_to_end_and_trained_params_are_accepted_by_compare(tmp_path, s
     res = run_train(tiny_cfg(small_corpus_path), "pca", "viterbi", out, log=lambda *a: None)
     assert res["kind"] == "train"
     grid = [e for e in res["evaluations"] if e["tag"] == "grid"]
-    assert [round(e["ratio"], 6) for e in grid] == [0.1, 0.464159, 2.15443, 10.0]
+    np.testing.assert_allclose([e["ratio"] for e in grid], [0.1, 0.464159, 2.154435, 10.0], rtol=1e-5)
     assert len(res["evaluations"]) >= 4
     # the chosen point is on the Pareto front of what was evaluated
     chosen = (res["chosen"]["lip"], res["chosen"]["smooth"])

@@ -404,12 +404,26 @@ def write_results(results: dict, out_dir) -> Path:
 
 
 def results_csv(results: dict) -> str:
-    """One row per combination and test sequence, every metric a column."""
-    cols = ["features", "selector", "sequence", "status"] + list(METRICS) + ["jumps", "frames", "error"]
-    buf = io.StringIO()
+    """One row per combination and test sequence, every metric a column.
+
+    For a training run: one row per test sequence and parameter set (trained, default).
+    """
     import csv
 
+    cols = ["features", "selector", "sequence", "status"] + list(METRICS) + ["jumps", "frames", "error"]
+    buf = io.StringIO()
     w = csv.writer(buf)
+    if results.get("kind") == "train":
+        cols = ["features", "selector", "params", "sequence", "lip", "smooth"] + list(METRICS)
+        w.writerow(cols)
+        for label, per in results["test"]["per_sequence"].items():
+            for seq, m in per.items():
+                row = [results["features_name"], results["selector"], label, seq]
+                for k in cols[4:]:
+                    v = m.get(k, "")
+                    row.append(f"{v:.6g}" if isinstance(v, float) else v)
+                w.writerow(row)
+        return buf.getvalue()
     w.writerow(cols)
     for c in results["combinations"].values():
         for seq, m in c["sequences"].items():
