@@ -353,8 +353,13 @@ def test_cli_ingest_prints_the_summary(astro, tmp_path, capsys):
     assert Database.load(tmp_path / "db.h5").image_shape == (48, 48, 3)
     rc = main(["ingest", "--video", str(astro["video"]), "--alignment",
                str(astro["alignment"]), "--db", str(tmp_path / "db2.h5"), "--landmarks",
-               str(astro["csv"]), "--json"])
+               str(astro["csv"]), "--json", "--iod-fraction", "0.5"])
     assert json.loads(capsys.readouterr().out)["samples"] == N
+    # Half the default eye distance per image: the geometry shrinks in proportion.
+    small = Database.load(tmp_path / "db2.h5").geometry
+    ingest(astro["video"], astro["alignment"], tmp_path / "db3.h5", landmarks=astro["csv"])
+    np.testing.assert_allclose(small, Database.load(tmp_path / "db3.h5").geometry * 0.5 / 0.7,
+                               rtol=1e-4)
 
 
 # --------------------------------------------------------------------------------------

@@ -31,6 +31,9 @@ def register(sub):
                    help="landmark frames below this confidence are dropped (default 0.75)")
     p.add_argument("--smooth", type=float, default=1.0,
                    help="head-pose smoothing, Gaussian sigma in frames (default 1; 0 = off)")
+    p.add_argument("--iod-fraction", type=float, default=None,
+                   help="inter-ocular distance in the mouth image, as a fraction of --size "
+                   "(default 0.7: a crop 1.43 eye distances wide)")
     p.add_argument("--text", default="", help="what is said in the video (stored with it)")
     p.add_argument("--no-background", action="store_true",
                    help="do not store the full frames for rendering")
@@ -43,12 +46,14 @@ def run(args):
 
     from toolkit.ingest import ingest
     from toolkit.ingest_landmarks import MIN_CONFIDENCE
+    from toolkit.ingest_pose import IOD_FRACTION
 
     s = ingest(args.video, args.alignment, args.db, landmarks=args.landmarks,
                append=args.append, size=args.size, tier=args.tier,
                min_confidence=MIN_CONFIDENCE if args.min_confidence is None
                else args.min_confidence,
-               smooth=args.smooth, background=not args.no_background, text=args.text)
+               smooth=args.smooth, background=not args.no_background, text=args.text,
+               iod_fraction=IOD_FRACTION if args.iod_fraction is None else args.iod_fraction)
     if args.json:
         print(json.dumps(s, indent=2))
         return 0
