@@ -193,8 +193,17 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         Summary: ``db``, ``sequence``, ``os``, ``fps``, ``frames``, ``samples``,
         ``failed_frames`` (count), ``failed`` (list of frame numbers), ``failure_reasons``
         (reason -> count), ``background_frames``, ``landmark_source``, ``geometry_source``,
-        ``video_duration``, ``alignment_duration``, ``pose_residual_px`` (median),
-        ``warnings``.
+        ``video_duration``, ``alignment_duration``, ``pose_residual_px`` (median misfit of
+        the points to the face shape), ``database_samples``, ``database_sequences``,
+        ``warnings`` (list of str).
+
+    Raises
+    ------
+    IngestError
+        Unreadable video, alignment not covering the video (more than one frame off),
+        landmarks of another length or without the needed columns, an append that does not
+        fit the database, no usable face. ``AlignmentError`` / ``DatabaseError`` for a
+        malformed alignment or database file. The database file is untouched in every case.
     """
     from toolkit import __version__
     from toolkit.alignment import read_alignment
