@@ -110,8 +110,12 @@ def project(images, mean, components) -> np.ndarray:
     """
     rows = _rows(images)
     out = np.empty((len(rows), len(components)), np.float64)
-    for s, c in _centered_chunks(rows, np.asarray(mean, np.float32)):
-        out[s:s + len(c)] = c @ components.T
+    # float64 here (float32 in the fit): a row's coordinates then do not depend on which
+    # other images share its batch, so a held-out frame maps exactly like a cached one
+    comps = np.asarray(components, np.float64).T
+    mean = np.asarray(mean, np.float64)
+    for s in range(0, len(rows), CHUNK):
+        out[s:s + CHUNK] = (rows[s:s + CHUNK] * (1 / 255) - mean) @ comps
     return out
 
 
