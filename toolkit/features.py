@@ -379,7 +379,8 @@ def _load_cached(path: Path, key: str):
 
 
 def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(),
-                      cache_dir=None, progress=None, use_cache: bool = True) -> FeatureSpace:
+                      cache_dir=None, progress=None, use_cache: bool = True,
+                      refit: bool = False) -> FeatureSpace:
     """Fit feature plugin ``name`` on a database and return its scaled feature space.
 
     The extractor is fitted on the samples whose sequence is not in ``exclude_os`` (the
@@ -403,6 +404,8 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
         Show a progress bar over the stages (None: only on a terminal).
     use_cache : bool
         False: neither read nor write the cache.
+    refit : bool
+        Fit even when the cache has this space, and overwrite the cached copy.
 
     Returns
     -------
@@ -441,7 +444,7 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
     if use_cache:
         folder = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
         path = folder / f"{name}-{key[:24]}.pkl"
-        space = _load_cached(path, key)
+        space = None if refit else _load_cached(path, key)
         if space is not None:
             space.cache_hit = True
             space.cache_path = str(path)
