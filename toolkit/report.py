@@ -126,14 +126,15 @@ def figures(res) -> dict:
             ax.plot(np.arange(len(h)) / fps, h, lw=1.2, label=k)
         ph = ill["phones"]
         change = [0] + [i for i in range(1, len(ph)) if ph[i] != ph[i - 1]]
-        top = np.nanmax(rec) * 1.05 if len(rec) else 1
         for a, b in zip(change, change[1:] + [len(ph)]):
+            ax.axvline(a / fps, color="#dddddd", lw=0.6, zorder=0)
             if ph[a] not in ("SIL", "SP"):
-                ax.text((a + b) / 2 / fps, top, ph[a], ha="center", fontsize=7, rotation=90)
+                ax.text((a + b) / 2 / fps, 1.01, ph[a], ha="center", va="bottom", fontsize=7,
+                        transform=ax.get_xaxis_transform())
         ax.set_xlabel("time (s)")
         ax.set_ylabel("mouth height (px)")
         ax.set_title(f"Mouth height of test sequence {ill['sequence']}: \"{ill['text']}\"",
-                     fontsize=10)
+                     fontsize=10, pad=16)
         ax.legend(fontsize=8, ncol=4, loc="lower right")
         figs["trajectory"] = (_fig_png(fig), "Recorded versus synthesised mouth height of one "
                               "test sequence, with its phones.")
