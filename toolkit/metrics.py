@@ -23,7 +23,8 @@ METRICS = {
     "change_p95_ratio": (0, "95th pct frame change / recording's"),
     "jumps_per_s": (-1, "jumps per second"),
     "mean_run": (+1, "mean run of recorded frames"),
-    "feature_distance": (-1, "feature-space distance (not comparable across spaces)"),
+    # in each space's own units: never ranked across feature spaces
+    "feature_distance": (0, "feature-space distance (not comparable across spaces)"),
     "select_seconds": (-1, "selection time (s)"),
     "rtf": (+1, "real-time factor (speech s / compute s)"),
 }
