@@ -178,17 +178,15 @@ class Lattice:
         np.maximum(f, 0, out=f)
         np.sqrt(f, out=f)
         g = np.full(f.shape, self.params.w_jump, dtype=self.dtype)
-        P, g_s, f_s = self._sparse(i)[:3]
-        if prev is None:
-            r = P
-        else:
-            inv = np.full(len(A) + 1, -1, dtype=np.int64)
+        _, _, jj, pp, _, col, fv = self._sparse(i)
+        if prev is not None:
+            inv = np.full(len(A), -1, dtype=np.int64)
             inv[np.asarray(prev, dtype=np.int64)] = np.arange(len(rows))
-            r = np.where(P >= 0, inv[P], -1)
-        jj, cc_ = np.nonzero(r >= 0)
-        rr = r[jj, cc_]
-        g[rr, jj] = g_s[jj, cc_]
-        f[rr, jj] = f_s[jj, cc_]
+            pp = inv[pp]
+            keep = pp >= 0
+            jj, pp, col, fv = jj[keep], pp[keep], col[keep], fv[keep]
+        g[pp, jj] = self._g_col[col]
+        f[pp, jj] = fv
         cc = g + f
         cc *= self.params.alpha_c
         return (cc, g, f) if parts else cc
@@ -250,7 +248,7 @@ class Lattice:
             best, arg = self._transitions_direct(i, a, rows, prev_pos, wp)
             return best + off, arg
         # sparse part: the same-sequence neighbours, with their exact g and f
-        P, _, _, cc_s = self._sparse(i)[:4]
+        P, cc_s = self._sparse(i)[:2]
         # one slot past the end holds inf, for "no neighbour" (-1) and for outside ``prev``
         a_pad = np.full(len(A) + 1, np.inf)
         if prev_pos is None:
@@ -312,7 +310,7 @@ class Lattice:
         np.sqrt(S, out=S)
         S += a.astype(self.dtype)
         # the same-sequence neighbours: their true cost instead of w_p + f
-        _, _, _, _, jj, pp, ww = self._sparse(i)
+        _, _, jj, pp, ww = self._sparse(i)[:5]
         if prev_pos is not None:
             inv = np.full(self.n_candidates(i - 1), -1, dtype=np.int64)
             inv[prev_pos] = np.arange(len(prev_pos))
@@ -383,33 +381,64 @@ class Lattice:
     def _sparse(self, i):
         """Same-sequence neighbours of step i's candidates among step i-1's.
 
-        Returns ``P`` (L_i, 2p-1) positions in candidates(i-1) (-1: none), their raw g and
-        f, the weighted ``alpha_c * (g + f)`` (inf where there is no neighbour), and the same
-        as flat lists of the existing pairs: rows j, previous positions k, weighted costs.
+        Returns ``P`` (L_i, 2p-1) positions in candidates(i-1) (-1: none), the weighted
+        ``alpha_c * (g + f)`` of the same shape (inf where there is no neighbour), and flat
+        lists of the existing pairs: rows j, previous positions k, weighted costs, offset
+        columns (into ``g_offsets``) and raw f.
         """
         key = self._pair(i)
         hit = self._sparse_cache.get(key)
-        if hit is not None:
-            return hit
-        A = self.candidates(i - 1)
-        B = self.candidates(i)
-        La = len(A)
-        nb = self._nbr[B]
-        # candidate arrays are sorted by sample index, so a binary search finds positions
-        pos = np.searchsorted(A, nb)
-        np.minimum(pos, La - 1, out=pos)
-        P = np.where(A[pos] == nb, pos, -1)
-        jj, cc_ = np.nonzero(P >= 0)
-        g = np.zeros(P.shape, dtype=self.dtype)
-        f = np.zeros(P.shape, dtype=self.dtype)
-        g[jj, cc_] = self._g_col[cc_]
-        X = self._X
-        f[jj, cc_] = _costs.f_cost(X[B[jj]], X[A[P[jj, cc_]]])
+        if hit is None:
+            self._build_sparse()
+            hit = self._sparse_cache[key]
+        return hit
+
+    def _build_sparse(self) -> None:
+        """Neighbour tables of every distinct pair of consecutive candidate sets at once.
+
+        One binary search over all pairs' concatenated candidate lists (each sorted by sample
+        index, so ``pair * (N + 1) + sample`` is sorted) instead of a handful of small numpy
+        calls per step, which would dominate with capped candidate lists.
+        """
+        sos = self._set_of_step
+        keys = list(dict.fromkeys(zip(sos[:-1].tolist(), sos[1:].tolist())))
+        if not keys:
+            return
+        N = len(self.os)
+        As = [self._sets[ka] for ka, _ in keys]
+        Bs = [self._sets[kb] for _, kb in keys]
+        lenA = np.array([len(x) for x in As])
+        lenB = np.array([len(x) for x in Bs])
+        offA = np.concatenate([[0], np.cumsum(lenA)])
+        offB = np.concatenate([[0], np.cumsum(lenB)])
+        Acat = np.concatenate(As)
+        Bcat = np.concatenate(Bs)
+        pid = np.arange(len(keys))
+        keyA = np.repeat(pid, lenA) * (N + 1) + Acat
+        pb = np.repeat(pid, lenB)
+        nb = self._nbr[Bcat]
+        want = pb[:, None] * (N + 1) + nb
+        pos = np.minimum(np.searchsorted(keyA, want), len(keyA) - 1)
+        found = (keyA[pos] == want) & (nb < N)
+        P = np.where(found, pos - offA[pb][:, None], -1)
+        jj, cc_ = np.nonzero(found)
+        # f from the differences of the (centred) features in the lattice's dtype: no
+        # cancellation, unlike the matrix-product form used for all pairs
+        d = self._U.shape[1] - 2
+        diff = self._U[Bcat[jj], :d] - self._U[Acat[pos[jj, cc_]], :d]
+        fv = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        wv = self.params.alpha_c * (self._g_col[cc_] + fv)
         w = np.full(P.shape, np.inf)
-        w[jj, cc_] = self.params.alpha_c * (self._g_col[cc_] + f[jj, cc_].astype(np.float64))
-        out = (P, g, f, w, jj, P[jj, cc_], w[jj, cc_])
-        self._sparse_cache[key] = out
-        return out
+        w[jj, cc_] = wv
+        # split the flat pair lists by owner (rows are grouped by pair, in order)
+        cut = np.searchsorted(jj, offB)
+        for q, key in enumerate(keys):
+            r0, r1 = offB[q], offB[q + 1]
+            e0, e1 = cut[q], cut[q + 1]
+            rows = jj[e0:e1]
+            self._sparse_cache[key] = (P[r0:r1], w[r0:r1], rows - r0,
+                                       P[rows, cc_[e0:e1]], wv[e0:e1], cc_[e0:e1],
+                                       fv[e0:e1])
 
     def clear_cache(self) -> None:
         """Free the cached neighbour tables."""
