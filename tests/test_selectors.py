@@ -107,6 +107,21 @@ def test_check_selector_accepts_a_class():
     check_selector(GreedySelector)
 
 
+def test_selector_without_init_has_no_params_and_args_are_refused():
+    class Bare(Selector):
+        name = "bare"
+
+    class Star(Selector):
+        name = "star"
+
+        def __init__(self, **kw):
+            pass
+
+    assert Bare().get_params() == {}
+    with pytest.raises(TypeError, match="explicit keyword arguments"):
+        Star().get_params()
+
+
 def test_selector_params_are_stored_unchanged():
     b = BeamSelector(width=7)
     assert b.get_params() == {"width": 7}

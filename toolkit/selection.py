@@ -123,6 +123,8 @@ class Selector:
 
     @classmethod
     def _param_names(cls) -> list:
+        if cls.__init__ is object.__init__:
+            return []
         sig = inspect.signature(cls.__init__)
         names = []
         for p in sig.parameters.values():
