@@ -18,7 +18,6 @@ Run: ``pytest tests/benchmarks/test_bench_selection.py --benchmarks -s``.
 from __future__ import annotations
 
 import os
-import time
 import tracemalloc
 
 import numpy as np
@@ -178,8 +177,6 @@ def test_bench_lattice_plus_viterbi(benchmark, case, k):
         return ViterbiSelector().select(_lattice(case, k))
 
     with _one_thread():
-        t0 = time.perf_counter()
         benchmark.pedantic(run, rounds=3, iterations=1, warmup_rounds=1)
-        assert time.perf_counter() > t0
         peak = _peak_mb(run)
     _report(benchmark, f"lattice + viterbi k={k}", case["targets"].duration, peak)
