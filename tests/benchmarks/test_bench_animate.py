@@ -2,7 +2,8 @@
 
 Run with ``pytest tests/benchmarks/test_bench_animate.py --benchmarks -s``. The database is
 ``$TOOLKIT_BENCH_DB``, else ``/tmp/bi.h5`` when present, else a freshly generated 10-minute
-built-in speaker (64x64). TTS and the feature fit happen once, outside the timing; what is
+built-in speaker (64x64); ``$TOOLKIT_BENCH_FEATURES_CACHE`` may name a folder of fitted
+feature spaces to reuse. TTS and the feature fit happen once, outside the timing; what is
 timed is what `toolkit animate` repeats per utterance once the feature space is cached: the
 lattice, the Viterbi search and the rendering of every frame into the background.
 """
@@ -36,7 +37,9 @@ def setup(tmp_path_factory):
     db = load_database(path)
     speech = synthesize(TEXT)
     targets = targets_from_phones(speech.phones, speech.durations, db.fps, db.inventory)
-    space = fit_feature_space(db, "lle", exclude_os=())
+    # a fitted LLE space can be reused from an earlier run's cache (the fit is not timed)
+    space = fit_feature_space(db, "lle", exclude_os=(),
+                              cache_dir=os.environ.get("TOOLKIT_BENCH_FEATURES_CACHE"))
     return db, space.features, targets, speech.duration
 
 
