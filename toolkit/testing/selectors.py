@@ -157,14 +157,23 @@ def _is_exact(selector, exact):
     return bool(getattr(selector, "exact", False)) if exact is None else bool(exact)
 
 
-def _lattices(seed, count, **kw):
+def _lattices(seed, count, mixed=False, **kw):
+    """Random lattices; with ``mixed`` every other one searches in float32 (the default
+    precision of real lattices), the rest in float64."""
     rng = np.random.default_rng(seed)
-    for _ in range(count):
+    for k in range(count):
+        if mixed:
+            kw["dtype"] = np.float32 if k % 2 else np.float64
         yield random_lattice(rng, **kw)
 
 
-def _close(a, b, scale):
-    return abs(a - b) <= ATOL + RTOL * max(1.0, abs(scale))
+def _close(a, b, scale, rtol=RTOL):
+    return abs(a - b) <= ATOL + rtol * max(1.0, abs(scale))
+
+
+def _rtol(lattice):
+    # float32 search: costs agree to float32 round-off of the accumulated sums
+    return 1e-4 if lattice.dtype == np.float32 else RTOL
 
 
 # ------------------------------------------------------------------------------------------
@@ -209,20 +218,22 @@ def check_selector_reports_lattice_costs(selector, exact=None):
 
 
 def check_selector_matches_brute_force(selector, exact=None):
-    # Guarantee (exact selectors): on many random small lattices, covering every cost option,
-    # the path's cost equals the minimum over all paths; the path itself equals the brute-force
-    # path whenever that minimum is unique by a clear margin.
+    # Guarantee (exact selectors): on many random small lattices, covering every cost option
+    # and both search precisions (float64, and float32 as real lattices use), the path's cost
+    # equals the minimum over all paths (to round-off); the path itself equals the
+    # brute-force path whenever that minimum is unique by a clear margin.
     if not _is_exact(selector, exact):
         return
-    for k, lat in enumerate(_lattices(3, 120)):
+    for k, lat in enumerate(_lattices(3, 160, mixed=True)):
         path = _clone(selector).select(lat)
         bpos, E = brute_force_path(lat)
         best = lat.path_costs(bpos)["total"]
-        assert _close(path.total, best, best), (
-            f"lattice {k}: cost {path.total} but brute force finds {best} "
-            f"(path {path.positions.tolist()} vs {bpos.tolist()})")
+        assert _close(path.total, best, best, _rtol(lat)), (
+            f"lattice {k} ({lat.dtype}): cost {path.total} but brute force finds {best} "
+            f"(path {lat.positions_of(path.indices).tolist()} vs {bpos.tolist()})")
         srt = np.sort(E.ravel())
-        if len(srt) == 1 or srt[1] - srt[0] > 1e-3 * max(1.0, abs(srt[0])):
+        margin = 1e-3 if lat.dtype == np.float64 else 1e-2
+        if len(srt) == 1 or srt[1] - srt[0] > margin * max(1.0, abs(srt[0])):
             got = lat.positions_of(path.indices)
             assert np.array_equal(got, bpos), (
                 f"lattice {k}: path {got.tolist()} but the unique optimum is {bpos.tolist()}")
@@ -231,7 +242,7 @@ def check_selector_matches_brute_force(selector, exact=None):
 def check_selector_never_beats_brute_force(selector, exact=None):
     # Guarantee (every selector): no reported cost is below the true minimum, so an
     # approximate selector cannot appear better than it is through a cost it miscomputed.
-    for k, lat in enumerate(_lattices(4, 80)):
+    for k, lat in enumerate(_lattices(4, 80, mixed=True)):
         path = _clone(selector).select(lat)
         bpos, _ = brute_force_path(lat)
         best = lat.path_costs(bpos)["total"]
