@@ -160,10 +160,18 @@ class Selector:
         raise NotImplementedError
 
     def select(self, lattice) -> Path:
-        """Choose one candidate per target frame of ``lattice``; the timed entry point."""
-        t0 = time.perf_counter()
-        positions = self.search(lattice)
-        seconds = time.perf_counter() - t0
+        """Choose one candidate per target frame of ``lattice``; the timed entry point.
+
+        The search runs with one BLAS thread: its matrix products have an inner dimension of
+        d + 2 (about 16), where a threaded BLAS only adds overhead (measured 5-7x slower on a
+        busy 2-core machine).
+        """
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            t0 = time.perf_counter()
+            positions = self.search(lattice)
+            seconds = time.perf_counter() - t0
         return Path.from_positions(lattice, positions, selector=self.name, seconds=seconds)
 
 
