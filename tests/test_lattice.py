@@ -236,3 +236,23 @@ def test_float32_lattice_reports_exact_path_costs():
     idx = c["indices"]
     np.testing.assert_allclose(c["f"][1:], np.linalg.norm(np.diff(lat.features[idx], axis=0),
                                                           axis=1), rtol=1e-12)
+
+
+def test_neighbour_tables_built_in_chunks_and_evicted_give_the_same_path(monkeypatch):
+    # long utterances build the tables a few steps at a time and drop old ones
+    import toolkit.lattice as lattice_mod
+    from toolkit_plugins.viterbi import ViterbiSelector
+
+    X, os_, fn, ph = _arrays(seed=2, n_seq=8, frames=40)
+    t = Targets(ph[os_ == 0], 25.0, INV)
+    prm = CostParams(max_candidates=6)
+    ref = ViterbiSelector().select(build_lattice(X, os_, fn, ph, t, prm, exclude_os=[0]))
+    monkeypatch.setattr(lattice_mod, "SPARSE_STEPS", 3)
+    monkeypatch.setattr(lattice_mod, "SPARSE_ROWS", 10)
+    lat = build_lattice(X, os_, fn, ph, t, prm, exclude_os=[0])
+    got = ViterbiSelector().select(lat)
+    assert np.array_equal(got.indices, ref.indices) and got.total == ref.total
+    assert lat._sparse_rows <= 10 + 3 * 6 and len(lat._sparse_cache) < lat.n_steps - 1
+    # tables dropped earlier are rebuilt on demand, identically
+    cc = lat.concat_costs(1)
+    np.testing.assert_allclose(cc, reference_concat_costs(lat, 1), rtol=2e-4, atol=2e-4)

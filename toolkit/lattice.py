@@ -29,6 +29,9 @@ from toolkit.errors import DatabaseError
 BLOCK_ELEMENTS = 1 << 16
 #: Below this many pairs a Viterbi step is computed whole, unpruned: fewer numpy calls.
 DIRECT_ELEMENTS = 1 << 17
+#: Steps whose neighbour tables are built together, and the most table rows kept.
+SPARSE_STEPS = 256
+SPARSE_ROWS = 1 << 19
 
 
 class Lattice:
@@ -87,6 +90,7 @@ class Lattice:
         self._g_col = g_col
         self._nbr = _neighbour_table(os, fn, self._deltas)
         self._sparse_cache: dict = {}
+        self._sparse_rows = 0
         self._X = np.asarray(features, dtype=np.float64)
 
     # --- construction -----------------------------------------------------------------
@@ -389,19 +393,23 @@ class Lattice:
         key = self._pair(i)
         hit = self._sparse_cache.get(key)
         if hit is None:
-            self._build_sparse()
+            self._build_sparse(i)
             hit = self._sparse_cache[key]
         return hit
 
-    def _build_sparse(self) -> None:
-        """Neighbour tables of every distinct pair of consecutive candidate sets at once.
+    def _build_sparse(self, i: int) -> None:
+        """Neighbour tables of the distinct set pairs of steps ``i .. i + SPARSE_STEPS``.
 
-        One binary search over all pairs' concatenated candidate lists (each sorted by sample
-        index, so ``pair * (N + 1) + sample`` is sorted) instead of a handful of small numpy
-        calls per step, which would dominate with capped candidate lists.
+        One binary search over those pairs' concatenated candidate lists (each sorted by
+        sample index, so ``pair * (N + 1) + sample`` is sorted) instead of a handful of small
+        numpy calls per step, which would dominate with capped candidate lists. Searches go
+        forward, so when the tables exceed ``SPARSE_ROWS`` rows the oldest are dropped (and
+        rebuilt if asked for again): memory stays bounded for long utterances.
         """
         sos = self._set_of_step
-        keys = list(dict.fromkeys(zip(sos[:-1].tolist(), sos[1:].tolist())))
+        stop = min(len(sos), i + SPARSE_STEPS)
+        keys = [k for k in dict.fromkeys(zip(sos[i - 1:stop - 1].tolist(), sos[i:stop].tolist()))
+                if k not in self._sparse_cache]
         if not keys:
             return
         N = len(self.os)
@@ -439,10 +447,18 @@ class Lattice:
             self._sparse_cache[key] = (P[r0:r1], w[r0:r1], rows - r0,
                                        P[rows, cc_[e0:e1]], wv[e0:e1], cc_[e0:e1],
                                        fv[e0:e1])
+        self._sparse_rows += int(offB[-1])
+        fresh = set(keys)
+        while self._sparse_rows > SPARSE_ROWS:
+            old = next((k for k in self._sparse_cache if k not in fresh), None)
+            if old is None:
+                break
+            self._sparse_rows -= len(self._sparse_cache.pop(old)[0])
 
     def clear_cache(self) -> None:
         """Free the cached neighbour tables."""
         self._sparse_cache.clear()
+        self._sparse_rows = 0
 
 
 def _neighbour_table(os, fn, deltas) -> np.ndarray:
