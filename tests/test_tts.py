@@ -71,6 +71,11 @@ def test_text_without_words_is_a_clear_error(text):
         synthesize(text)
 
 
+def test_a_voice_outside_the_table_names_the_phoneme_and_the_voice():
+    with pytest.raises(ToolkitError, match=r"phoneme '.+' \(voice 'es', in 'hola amigo'\)"):
+        synthesize("hola amigo", voice="es")
+
+
 def test_unknown_voice_and_bad_rate_are_errors():
     with pytest.raises(ToolkitError, match="no voice 'xx-nonexistent'"):
         synthesize("hello", voice="xx-nonexistent")

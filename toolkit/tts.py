@@ -248,7 +248,7 @@ def _context(text: str, pos: int, width: int = 20) -> str:
     return ("..." if lo else "") + text[lo:hi] + ("..." if hi < len(text) else "")
 
 
-def _map_events(events, n_samples, text, inventory):
+def _map_events(events, n_samples, text, inventory, voice: str = "en-us"):
     """(start sample, text position, mnemonic) events -> (labels, start samples, end samples).
 
     Durations come from consecutive starts, so the intervals tile ``[0, n_samples)``.
@@ -262,9 +262,10 @@ def _map_events(events, n_samples, text, inventory):
         bare = name.lstrip(_STRESS_MARKS) or name
         if bare not in ESPEAK_TO_ARPABET:
             raise ToolkitError(
-                f"espeak-ng phoneme {bare!r} (in {_context(text, max(pos - 1, 0))!r}) has no "
-                "mapping to the phone inventory; add it to toolkit.tts.ESPEAK_TO_ARPABET or "
-                "rephrase the text"
+                f"espeak-ng phoneme {bare!r} (voice {voice!r}, in "
+                f"{_context(text, max(pos - 1, 0))!r}) has no mapping to the phone inventory; "
+                "the table toolkit.tts.ESPEAK_TO_ARPABET covers the en-us and en voices: "
+                "add the phoneme there or rephrase the text"
             )
         parts = ESPEAK_TO_ARPABET[bare]
         if not parts:  # a glide joined to the previous phone
@@ -384,7 +385,7 @@ def synthesize(text: str, voice: str = "en-us", rate: int | None = None,
         audios, labels, bounds, offset = [], [], [], 0
         for piece in pieces_it:
             audio, events = _synth_one(lib, piece)
-            lab, bnd = _map_events(events, len(audio), piece, inventory)
+            lab, bnd = _map_events(events, len(audio), piece, inventory, voice)
             audios.append(audio)
             for lb, (s, e) in zip(lab, bnd):
                 if labels and labels[-1] == lb:
