@@ -85,6 +85,7 @@ class Lattice:
         self._V0[:, :d], self._V0[:, d], self._V0[:, d + 1] = -2.0 * q, 1.0, sq
         # alpha_c^2 folded in: sqrt(alpha_c^2 d^2) = alpha_c f with no extra pass
         self._Vc = self._V0 * self.dtype.type(a_c * a_c)
+        self._Q = np.ascontiguousarray(q, dtype=self.dtype)
 
         self._deltas, g_col = _costs.g_offsets(params)
         self._g_col = g_col
@@ -400,9 +401,9 @@ class Lattice:
     def _build_sparse(self, i: int) -> None:
         """Neighbour tables of the distinct set pairs of steps ``i .. i + SPARSE_STEPS``.
 
-        One binary search over those pairs' concatenated candidate lists (each sorted by
-        sample index, so ``pair * (N + 1) + sample`` is sorted) instead of a handful of small
-        numpy calls per step, which would dominate with capped candidate lists. Searches go
+        A few vectorised passes over all those pairs (positions looked up in a dense
+        ``(pairs, N + 1)`` table, built a group of pairs at a time) instead of a handful of
+        small numpy calls per step, which would dominate with capped candidate lists. Searches go
         forward, so when the tables exceed ``SPARSE_ROWS`` rows the oldest are dropped (and
         rebuilt if asked for again): memory stays bounded for long utterances.
         """
@@ -422,18 +423,27 @@ class Lattice:
         Acat = np.concatenate(As)
         Bcat = np.concatenate(Bs)
         pid = np.arange(len(keys))
-        keyA = np.repeat(pid, lenA) * (N + 1) + Acat
+        pa = np.repeat(pid, lenA)
         pb = np.repeat(pid, lenB)
-        nb = self._nbr[Bcat]
-        want = pb[:, None] * (N + 1) + nb
-        pos = np.minimum(np.searchsorted(keyA, want), len(keyA) - 1)
-        found = (keyA[pos] == want) & (nb < N)
-        P = np.where(found, pos - offA[pb][:, None], -1)
-        jj, cc_ = np.nonzero(found)
+        nb = self._nbr[Bcat]  # (rows, 2p-1); N where the frame does not exist
+        # position lookup through a dense table per group of pairs: slot pair * (N + 1) +
+        # sample holds the sample's position in that pair's previous set (-1: not in it);
+        # slot N of every pair stays -1 for "no such frame"
+        P = np.empty(nb.shape, dtype=np.int64)
+        group = max(1, (1 << 22) // (N + 1))
+        for g0 in range(0, len(keys), group):
+            g1 = min(len(keys), g0 + group)
+            table = np.full((g1 - g0) * (N + 1), -1, dtype=np.int32)
+            sa = slice(offA[g0], offA[g1])
+            table[(pa[sa] - g0) * (N + 1) + Acat[sa]] = np.arange(offA[g1] - offA[g0]) - (
+                offA[pa[sa]] - offA[g0])
+            sb = slice(offB[g0], offB[g1])
+            P[sb] = table[(pb[sb] - g0)[:, None] * (N + 1) + nb[sb]]
+        jj, cc_ = np.nonzero(P >= 0)
         # f from the differences of the (centred) features in the lattice's dtype: no
         # cancellation, unlike the matrix-product form used for all pairs
-        d = self._U.shape[1] - 2
-        diff = self._U[Bcat[jj], :d] - self._U[Acat[pos[jj, cc_]], :d]
+        Q = self._Q
+        diff = Q[Bcat[jj]] - Q[Acat[offA[pb[jj]] + P[jj, cc_]]]
         fv = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         wv = self.params.alpha_c * (self._g_col[cc_] + fv)
         w = np.full(P.shape, np.inf)
