@@ -9,7 +9,9 @@ One synchronous ``espeak_Synth`` call per chunk of text delivers, through a call
 audio samples and the synthesis events. With ``espeakINITIALIZE_PHONEME_EVENTS`` the events
 include one ``espeakEVENT_PHONEME`` per phoneme with its start as a sample index into the
 audio of that call. A phone lasts from its start to the next phone's start, and the last one
-to the end of the audio, so the durations add up *exactly* to the audio length.
+to the end of the audio, so the durations add up *exactly* to the audio length. (espeak-ng's
+output of one text varies between calls by a few samples per phoneme, well under a
+millisecond; each result is self-consistent.)
 
 espeak-ng names its phonemes with its own ASCII mnemonics (``'0`` is the stressed LOT vowel,
 ``@L`` a syllabic l, ...). :data:`ESPEAK_TO_ARPABET` maps those of the ``en-us`` (and ``en``)
