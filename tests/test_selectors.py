@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from toolkit.errors import PluginError
 from toolkit.registry import get_selector
 from toolkit.selection import Path, Selector, synthesise
+from toolkit.testing import parametrize_with_checks
 from toolkit.testing.selectors import (
     brute_force_path,
     check_selector,
@@ -21,13 +22,14 @@ from toolkit_plugins.beam import BeamSelector
 from toolkit_plugins.greedy import GreedySelector
 from toolkit_plugins.viterbi import ViterbiSelector
 
-SELECTORS = [ViterbiSelector(), BeamSelector(), BeamSelector(width=2), GreedySelector()]
-CASES = [(s, c) for s in SELECTORS for c in selector_checks(s)]
+@parametrize_with_checks([ViterbiSelector(), BeamSelector(), GreedySelector()])
+def test_builtin_selectors_pass_the_conformance_checks(obj, check):
+    check()
 
 
-@pytest.mark.parametrize("selector,check", CASES,
-                         ids=[f"{s!r}-{c.func.__name__}" for s, c in CASES])
-def test_builtin_selectors_pass_the_conformance_checks(selector, check):
+@pytest.mark.parametrize("check", list(selector_checks(BeamSelector(width=2))),
+                         ids=lambda c: c.func.__name__)
+def test_a_narrow_beam_passes_the_checks_for_approximate_selectors(check):
     check()
 
 
