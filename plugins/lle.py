@@ -4,25 +4,29 @@ This is the source's parameterisation (Liu and Ostermann). scikit-learn's
 ``LocallyLinearEmbedding`` picks its dense eigensolver for 12 components, which costs
 O(n^3) time and O(n^2) memory (446 s and 6.6 GB for 20000 images here). This version
 
-1. reduces the images to ``pca_components`` principal components (chunked randomized PCA,
-   no float copy of the images), so that the neighbour search runs in 50 dimensions instead
-   of 12288;
-2. finds ``n_neighbors`` nearest neighbours and the barycentric reconstruction weights of
-   every sample, all samples at once (one batched ``solve`` instead of a Python loop);
-3. takes the bottom eigenvectors of the sparse ``M = (I - W)^T (I - W)`` with ARPACK in
-   shift-invert mode (a sparse LU of ``M``: about 2 s for 20000 samples), then removes the
-   constant vector exactly and rotates the rest onto ``M``'s eigenvectors (Rayleigh-Ritz),
-   instead of dropping "the first" eigenvector, which is unreliable when the bottom of the
-   spectrum is nearly degenerate.
+1. averages 2 x 2 pixel blocks (``downscale``) and reduces the images to ``pca_components``
+   principal components (chunked randomized PCA, no float copy of the images), so that the
+   neighbour search runs in 50 dimensions instead of 12288;
+2. solves LLE exactly on at most ``n_landmarks`` samples (a seeded random subset): their
+   ``n_neighbors`` nearest neighbours, barycentric weights (all samples in one batched
+   ``solve``), and the bottom eigenvectors of the sparse ``M = (I - W)^T (I - W)`` by
+   LOBPCG, preconditioned with a sparse LU of ``I - W + eps I`` (so the preconditioner is
+   nearly ``M^-1``: about 10-20 iterations);
+3. maps every other sample, and any new image, with LLE's own out-of-sample rule: its
+   barycentric weights over its nearest landmarks applied to their coordinates.
 
-AMG-preconditioned LOBPCG (pyamg) was tried for step 3 and rejected: ``M`` is a squared,
-fourth-order operator on which smoothed aggregation is a poor preconditioner, and LOBPCG
-had not converged after 500 iterations (25 s for 5000 samples, reconstruction error 800
-times the exact one). The quality against scikit-learn's exact dense solution is measured in
-``tests/benchmarks/test_bench_features.py``.
+The constant vector is removed exactly and the rest rotated onto ``M``'s eigenvectors
+(Rayleigh-Ritz), instead of dropping "the first" eigenvector, which is unreliable when the
+bottom of the spectrum is nearly degenerate.
 
-New images are mapped out of sample the way LLE defines it: their barycentric weights over
-their nearest training samples (in the PCA space) applied to those samples' coordinates.
+What was measured and rejected (20000 images of the built-in speaker, 20 neighbours):
+ARPACK shift-invert (scikit-learn's ``eigen_solver='arpack'``) spent 280 s and 2.1 GB in
+the sparse LU of ``M``; the LU of ``I - W`` itself fills to 76 M non-zeros (43 s, 1.9 GB);
+AMG-preconditioned LOBPCG (pyamg smoothed aggregation) did not converge in 500 iterations,
+``M`` being a squared, fourth-order operator. Both scale super-linearly in the number of
+samples; with landmarks the eigenproblem stays at a fixed size (5000: 1-2 s) and the rest
+is linear. The quality against scikit-learn's exact dense solution, with and without
+landmarks, is measured in ``tests/benchmarks/test_bench_features.py``.
 """
 
 from __future__ import annotations
@@ -33,7 +37,11 @@ import numpy as np
 
 from toolkit.features import FeatureExtractor
 
-EIGEN_SOLVERS = ("arpack", "dense")
+EIGEN_SOLVERS = ("lobpcg", "dense")
+#: Below this many samples the dense solver is used anyway (faster, and exact).
+DENSE_BELOW = 1000
+#: Up to this many samples a failed LOBPCG falls back to the dense solver (8000: 0.5 GB).
+DENSE_FALLBACK_MAX = 8000
 
 
 def barycenter_weights(x, neighbours, reg: float) -> np.ndarray:
@@ -63,8 +71,11 @@ def barycenter_weights(x, neighbours, reg: float) -> np.ndarray:
     return w / w.sum(axis=1, keepdims=True)
 
 
-def lle_matrix(weights, indices):
-    """The sparse LLE cost matrix ``M = (I - W)^T (I - W)``.
+def reconstruction_operator(weights, indices):
+    """The sparse ``I - W`` whose rows hold each sample's negated barycentric weights.
+
+    ``M = (I - W)^T (I - W)`` is LLE's cost matrix: ``trace(Y^T M Y)`` is the error of
+    reconstructing each sample's coordinates from its neighbours'.
 
     Parameters
     ----------
@@ -72,27 +83,30 @@ def lle_matrix(weights, indices):
 
     Returns
     -------
-    scipy.sparse.csr_matrix of shape (n, n)
+    scipy.sparse.csc_matrix of shape (n, n)
     """
     from scipy import sparse
 
     n, k = weights.shape
     w = sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, n * k + 1, k)),
                           shape=(n, n))
-    iw = sparse.identity(n, format="csr") - w
-    return (iw.T @ iw).tocsr()
+    return (sparse.identity(n, format="csr") - w).tocsc()
 
 
-def bottom_eigenvectors(m, n_components: int, *, solver: str = "arpack", tol: float = 1e-6,
-                        max_iter=None, random_state: int = 0):
-    """The ``n_components`` eigenvectors of ``m`` with the smallest eigenvalues above the
-    constant vector, orthogonal to it.
+def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: float = 1e-9,
+                        max_iter: int = 300, random_state: int = 0):
+    """Bottom eigenvectors of ``M = a^T a`` orthogonal to the constant vector.
 
     Parameters
     ----------
-    m : sparse matrix of shape (n, n), symmetric positive semi-definite, ``m @ 1 = 0``
+    a : sparse matrix of shape (n, n)
+        ``I - W`` with rows of ``W`` summing to 1 (so ``a @ 1 = 0``).
     n_components : int
-    solver : {'arpack', 'dense'}
+    solver : {'lobpcg', 'dense'}
+        'lobpcg': LOBPCG on ``M`` preconditioned by the sparse LU of ``a + eps I`` (for
+        ``n > DENSE_BELOW``; should it break down, the dense solver up to
+        ``DENSE_FALLBACK_MAX`` samples); 'dense': LAPACK on the dense ``M`` (exact, O(n^3)).
+    tol, max_iter : LOBPCG's tolerance and iteration limit.
 
     Returns
     -------
@@ -100,24 +114,29 @@ def bottom_eigenvectors(m, n_components: int, *, solver: str = "arpack", tol: fl
         Orthonormal columns, orthogonal to the constant vector, eigenvalues ascending.
     values : ndarray of shape (n_components,)
     """
+    from scipy import sparse
+
+    a = sparse.csc_matrix(a)
+    m = (a.T @ a).tocsr()
     n = m.shape[0]
     k = n_components + 1
-    if solver == "dense" or n <= 4 * k:
+    if solver not in EIGEN_SOLVERS:
+        raise ValueError(f"eigen_solver must be one of {EIGEN_SOLVERS}, got {solver!r}")
+    vecs = None
+    if solver == "lobpcg" and n > DENSE_BELOW:
+        try:
+            vecs = _lobpcg(a, m, k, tol=tol, max_iter=max_iter, seed=random_state)
+        except (ValueError, np.linalg.LinAlgError) as e:
+            # LOBPCG's Rayleigh-Ritz step can break down on (near-)degenerate spectra
+            if n > DENSE_FALLBACK_MAX:
+                raise RuntimeError(f"LLE eigensolver (LOBPCG) failed on {n} samples ({e}); "
+                                   "try another random_state or fewer n_landmarks") from e
+            warnings.warn(f"LOBPCG failed ({e}); using the dense eigensolver",
+                          RuntimeWarning, stacklevel=3)
+    if vecs is None:
         from scipy.linalg import eigh
 
         _, vecs = eigh(m.toarray(), subset_by_index=(0, k - 1))
-    elif solver == "arpack":
-        from scipy.sparse.linalg import eigsh
-
-        v0 = np.random.default_rng(random_state).uniform(-1, 1, n)
-        try:
-            _, vecs = eigsh(m, k, sigma=0.0, tol=tol, maxiter=max_iter, v0=v0)
-        except RuntimeError:
-            # m is singular (its constant null vector): should the LU give up, shift below 0
-            shift = -1e-9 * float(m.diagonal().mean())
-            _, vecs = eigsh(m, k, sigma=shift, tol=tol, maxiter=max_iter, v0=v0)
-    else:
-        raise ValueError(f"eigen_solver must be one of {EIGEN_SOLVERS}, got {solver!r}")
     # Remove the constant direction exactly, keep the n_components-dimensional rest, and
     # rotate it onto m's eigenvectors inside that subspace (Rayleigh-Ritz).
     one = np.full(n, 1 / np.sqrt(n))
@@ -132,6 +151,39 @@ def bottom_eigenvectors(m, n_components: int, *, solver: str = "arpack", tol: fl
     return out * signs, vals
 
 
+def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
+    """``k`` bottom eigenvectors of ``m = a^T a`` by LOBPCG with an LU preconditioner."""
+    from scipy import sparse
+    from scipy.sparse.linalg import LinearOperator, lobpcg, splu
+
+    n = m.shape[0]
+    # a is singular (a @ 1 = 0); the small shift makes it invertible without moving the
+    # preconditioner far from m^-1 (eps^2 against eigenvalues of 1e-10 .. 1e-6 here)
+    lu = splu((a + 1e-6 * sparse.identity(n, format="csc")).tocsc(), permc_spec="COLAMD")
+
+    def apply(b):
+        return lu.solve(lu.solve(np.asarray(b, np.float64), trans="T"))
+
+    pre = LinearOperator((n, n), matvec=apply, matmat=apply, dtype=np.float64)
+    # a few guard vectors beyond k: the last vectors of a LOBPCG block converge slowly
+    # when the gap to the next eigenvalue is small, and those are then discarded
+    block = min(k + 6, n // 2)
+    x0 = np.random.default_rng(seed).standard_normal((n, block))
+    x0[:, 0] = 1.0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        vals, vecs = lobpcg(m, x0, M=pre, tol=tol, maxiter=max_iter, largest=False)
+    del caught  # LOBPCG's own warning also covers the guard vectors; judge the wanted ones
+    order = np.argsort(vals)[:k]
+    vals, vecs = vals[order], vecs[:, order]
+    residual = np.linalg.norm(m @ vecs - vecs * vals, axis=0)
+    if residual.max() > 100 * tol:
+        warnings.warn(f"LLE eigensolver (LOBPCG) stopped after {max_iter} iterations with "
+                      f"residual {residual.max():.2g} > 100 x tol={tol:g}; the embedding may be "
+                      "inexact", RuntimeWarning, stacklevel=4)
+    return vecs
+
+
 class LLEFeatures(FeatureExtractor):
     """Locally linear embedding of the mouth images, after a PCA reduction.
 
@@ -144,97 +196,123 @@ class LLEFeatures(FeatureExtractor):
         Regularisation of the local Gram matrices (relative to their trace).
     pca_components : int, default 50
         Dimension of the PCA reduction before the neighbour search (0: none, raw pixels).
-    eigen_solver : {'arpack', 'dense'}, default 'arpack'
-        'dense' is the exact O(n^3) solver, for small databases and reference results.
-    tol : float, default 1e-6
-        ARPACK tolerance.
+    downscale : int, default 2
+        Average ``downscale`` x ``downscale`` pixel blocks before the PCA (1: none). Mouth
+        shape lives in the low frequencies; this makes the PCA four times cheaper.
+    n_landmarks : int or None, default 5000
+        Solve the eigenproblem on at most this many samples (a seeded random subset) and
+        map the others out of sample; None or 0: all samples (cost grows super-linearly).
+    eigen_solver : {'lobpcg', 'dense'}, default 'lobpcg'
+        'dense' is the exact O(n^3) LAPACK solver, for small problems and references.
+    tol : float, default 1e-9
+        LOBPCG tolerance on the residual norms (LLE's eigenvalues are 1e-9 .. 1e-5); a
+        warning is given when a wanted eigenvector's residual ends above 100 x tol.
     random_state : int, default 0
+        Seeds the landmark subset, the PCA and the eigensolver's start.
 
     Attributes
     ----------
     embedding_ : ndarray of shape (n_train, n_components)
-        Coordinates of the training images (unit-norm columns).
+        Coordinates of the training images (landmarks: unit-norm eigenvector entries;
+        the others: their out-of-sample map).
+    landmarks_ : ndarray of shape (n_landmarks,), int
+        Indices of the landmark images in the training images.
     eigenvalues_ : ndarray of shape (n_components,)
     reconstruction_error_ : float
-        ``trace(Y^T M Y)``, the LLE cost of ``embedding_`` (lower is better).
+        ``trace(Y^T M Y)`` over the landmarks, LLE's own objective (lower is better).
     n_graph_components_ : int
-        Connected components of the neighbour graph (more than 1 gives a degenerate
-        embedding; a warning says so).
+        Connected components of the landmarks' neighbour graph (more than 1 gives a
+        degenerate embedding; a warning says so).
     """
 
     name = "lle"
-    version = "1"
+    version = "2"
 
     def __init__(self, n_components=12, n_neighbors=20, reg=1e-3, pca_components=50,
-                 eigen_solver="arpack", tol=1e-6, random_state=0):
+                 downscale=2, n_landmarks=5000, eigen_solver="lobpcg", tol=1e-9,
+                 random_state=0):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.reg = reg
         self.pca_components = pca_components
+        self.downscale = downscale
+        self.n_landmarks = n_landmarks
         self.eigen_solver = eigen_solver
         self.tol = tol
         self.random_state = random_state
 
     # the reduced representation in which neighbours are searched
     def _reduce(self, images):
-        if self.pca_mean_ is None:
-            return images.reshape(len(images), -1).astype(np.float64) / 255.0
-        from toolkit_plugins.pca import project
+        from toolkit_plugins.pca import downscale, project
 
-        return project(images, self.pca_mean_, self.pca_components_)
+        small = downscale(images, int(self.downscale or 1))
+        if self.pca_mean_ is None:
+            return small.reshape(len(small), -1).astype(np.float64) / 255.0
+        return project(small, self.pca_mean_, self.pca_components_)
 
     def _fit(self, images):
         from scipy.sparse.csgraph import connected_components
         from sklearn.neighbors import NearestNeighbors
 
-        from toolkit_plugins.pca import randomized_pca
+        from toolkit_plugins.pca import downscale, randomized_pca
 
         if self.eigen_solver not in EIGEN_SOLVERS:
             raise ValueError(f"eigen_solver must be one of {EIGEN_SOLVERS}, "
                              f"got {self.eigen_solver!r}")
         n = len(images)
         k = int(self.n_neighbors)
-        if not 1 <= k < n:
+        n_land = min(n, int(self.n_landmarks or n))
+        if not 1 <= k < n_land:
             raise ValueError(f"n_neighbors={k} must be at least 1 and below the number of "
-                             f"images ({n})")
-        if not 1 <= int(self.n_components) < n - 1:
+                             f"images ({n}) and of landmarks ({n_land})")
+        if not 1 <= int(self.n_components) < n_land - 1:
             raise ValueError(f"n_components={self.n_components} must be between 1 and "
-                             f"n_samples - 2 = {n - 2}")
+                             f"the number of landmark images - 2 = {n_land - 2}")
         seed = self._rng_seed()
         p = int(self.pca_components or 0)
-        dim = int(np.prod(images.shape[1:]))
-        if p and p < min(n, dim):
+        small = downscale(images, int(self.downscale or 1))
+        if p and p < min(n, int(np.prod(small.shape[1:]))):
             # 2 power iterations: the neighbour search needs the subspace, not the exact
             # trailing components
             self.pca_mean_, self.pca_components_, _, _ = randomized_pca(
-                images, p, n_iter=2, random_state=seed)
+                small, p, n_iter=2, random_state=seed)
         else:
             self.pca_mean_ = self.pca_components_ = None
         z = self._reduce(images)
-        self.nn_ = NearestNeighbors(n_neighbors=k).fit(z)
-        ind = self.nn_.kneighbors(z, n_neighbors=k + 1, return_distance=False)
+        rng = np.random.default_rng(seed)
+        land = np.arange(n) if n_land == n else np.sort(rng.choice(n, n_land, replace=False))
+        zl = z[land]
+        self.nn_ = NearestNeighbors(n_neighbors=k).fit(zl)
+        ind = self.nn_.kneighbors(zl, n_neighbors=k + 1, return_distance=False)
         # drop each sample itself; with duplicate images it need not come first, and then
         # the last (farthest) neighbour goes instead
-        keep = ind != np.arange(n)[:, None]
+        keep = ind != np.arange(n_land)[:, None]
         keep[keep.all(axis=1), -1] = False
-        ind = ind[keep].reshape(n, k)
-        w = barycenter_weights(z, z[ind], float(self.reg))
-        m = lle_matrix(w, ind)
-        graph = m.copy()
+        ind = ind[keep].reshape(n_land, k)
+        w = barycenter_weights(zl, zl[ind], float(self.reg))
+        a = reconstruction_operator(w, ind)
+        graph = a.copy()
         graph.data[:] = 1
         self.n_graph_components_ = int(connected_components(graph, directed=False)[0])
         if self.n_graph_components_ > 1:
             warnings.warn(
-                f"the {k}-nearest-neighbour graph of the {n} images has "
+                f"the {k}-nearest-neighbour graph of the {n_land} (landmark) images has "
                 f"{self.n_graph_components_} disconnected parts; LLE then separates the parts "
                 "instead of describing the mouth shapes; increase n_neighbors",
                 RuntimeWarning, stacklevel=3)
-        y, vals = bottom_eigenvectors(m, int(self.n_components), solver=self.eigen_solver,
+        y, vals = bottom_eigenvectors(a, int(self.n_components), solver=self.eigen_solver,
                                       tol=float(self.tol), random_state=seed)
-        self.embedding_ = y
+        self.landmarks_ = land
+        self.landmark_embedding_ = y
+        self.landmark_reduced_ = zl
         self.eigenvalues_ = vals
         self.reconstruction_error_ = float(vals.sum())
-        self.train_reduced_ = z
+        embedding = np.empty((n, y.shape[1]), np.float64)
+        embedding[land] = y
+        rest = np.setdiff1d(np.arange(n), land)
+        if rest.size:
+            embedding[rest] = self._map(z[rest])
+        self.embedding_ = embedding
         return self
 
     def fit_transform(self, images, y=None, **fit_params):
@@ -246,9 +324,17 @@ class LLEFeatures(FeatureExtractor):
         """
         return self.fit(images).embedding_.copy()
 
-    def _transform(self, images):
-        z = self._reduce(images)
-        ind = self.nn_.kneighbors(z, n_neighbors=int(self.n_neighbors), return_distance=False)
-        w = barycenter_weights(z, self.train_reduced_[ind], float(self.reg))
-        return np.einsum("nk,nkc->nc", w, self.embedding_[ind])
+    def _map(self, z):
+        """Barycentric out-of-sample map of reduced points ``z`` (n, p) onto the landmarks."""
+        out = np.empty((len(z), self.landmark_embedding_.shape[1]), np.float64)
+        step = 4096  # bounds the (step, k, p) neighbour array
+        for s in range(0, len(z), step):
+            part = z[s:s + step]
+            ind = self.nn_.kneighbors(part, n_neighbors=int(self.n_neighbors),
+                                      return_distance=False)
+            w = barycenter_weights(part, self.landmark_reduced_[ind], float(self.reg))
+            out[s:s + step] = np.einsum("nk,nkc->nc", w, self.landmark_embedding_[ind])
+        return out
 
+    def _transform(self, images):
+        return self._map(self._reduce(images))

@@ -21,6 +21,35 @@ def _rows(images) -> np.ndarray:
     return np.ascontiguousarray(images).reshape(len(images), -1)
 
 
+def downscale(images, factor: int) -> np.ndarray:
+    """Average ``factor`` x ``factor`` pixel blocks (box filter), keeping uint8.
+
+    Parameters
+    ----------
+    images : ndarray of shape (n, h, w, 3), uint8
+        ``h`` and ``w`` are cropped to multiples of ``factor``.
+    factor : int
+        1 returns ``images`` unchanged.
+
+    Returns
+    -------
+    ndarray of shape (n, h // factor, w // factor, 3), uint8
+    """
+    factor = int(factor)
+    if factor <= 1:
+        return images
+    n, h, w, c = images.shape
+    hh, ww = h // factor, w // factor
+    if hh == 0 or ww == 0:
+        raise ValueError(f"cannot downscale {h}x{w} images by {factor}")
+    out = np.empty((n, hh, ww, c), np.uint8)
+    for s in range(0, n, CHUNK):
+        part = images[s:s + CHUNK, :hh * factor, :ww * factor].astype(np.float32)
+        part = part.reshape(len(part), hh, factor, ww, factor, c).mean(axis=(2, 4))
+        out[s:s + CHUNK] = np.rint(part).astype(np.uint8)
+    return out
+
+
 def _centered_chunks(rows, mean):
     for start in range(0, len(rows), CHUNK):
         yield start, rows[start:start + CHUNK].astype(np.float32) * np.float32(1 / 255) - mean

@@ -16,7 +16,7 @@ from toolkit.errors import MissingDependencyError, PluginError
 from toolkit.testing import parametrize_with_checks
 from toolkit.testing.features import make_check_images
 from toolkit_plugins.autoencoder import AutoencoderFeatures
-from toolkit_plugins.lle import LLEFeatures, bottom_eigenvectors, lle_matrix
+from toolkit_plugins.lle import LLEFeatures, bottom_eigenvectors, reconstruction_operator
 from toolkit_plugins.pca import PCAFeatures
 from toolkit_plugins.umap_ import UMAPFeatures
 
@@ -100,7 +100,8 @@ def test_lle_solver_matches_sklearn_dense_lle_on_the_same_input():
     from sklearn.manifold import LocallyLinearEmbedding
 
     images = make_check_images(300, size=16)
-    ours = LLEFeatures(n_components=4, n_neighbors=12, pca_components=0).fit(images)
+    ours = LLEFeatures(n_components=4, n_neighbors=12, pca_components=0, downscale=1)
+    ours.fit(images)
     x = images.reshape(300, -1) / 255.0
     ref = LocallyLinearEmbedding(n_neighbors=12, n_components=4, eigen_solver="dense",
                                  reg=1e-3).fit(x)
@@ -110,9 +111,11 @@ def test_lle_solver_matches_sklearn_dense_lle_on_the_same_input():
     assert ours.reconstruction_error_ <= ref.reconstruction_error_ * (1 + 1e-3) + 1e-12
 
 
-def test_lle_arpack_and_dense_solvers_agree():
-    images = make_check_images(200, size=16)
-    a = LLEFeatures(n_components=3, eigen_solver="arpack").fit(images)
+def test_lle_lobpcg_and_dense_solvers_agree():
+    from toolkit_plugins.lle import DENSE_BELOW
+
+    images = make_check_images(DENSE_BELOW + 200, size=8)
+    a = LLEFeatures(n_components=3, eigen_solver="lobpcg").fit(images)
     b = LLEFeatures(n_components=3, eigen_solver="dense").fit(images)
     np.testing.assert_allclose(a.eigenvalues_, b.eigenvalues_, rtol=1e-5, atol=1e-12)
     np.testing.assert_allclose(a.embedding_, b.embedding_, atol=1e-5)
@@ -133,6 +136,19 @@ def test_lle_out_of_sample_maps_a_training_image_near_its_own_coordinates():
     assert np.median(err) < np.median(step)
 
 
+def test_lle_landmarks_solve_on_a_subset_and_map_the_rest():
+    images = make_check_images(200)
+    lle = LLEFeatures(n_components=3, n_landmarks=80).fit(images)
+    assert lle.landmarks_.shape == (80,) and len(np.unique(lle.landmarks_)) == 80
+    np.testing.assert_array_equal(lle.embedding_[lle.landmarks_], lle.landmark_embedding_)
+    others = np.setdiff1d(np.arange(200), lle.landmarks_)
+    np.testing.assert_allclose(lle.embedding_[others], lle.transform(images[others]),
+                               atol=1e-12)
+    # the mapped samples follow the smooth path between the landmarks around them
+    step = np.linalg.norm(np.diff(lle.embedding_, axis=0), axis=1)
+    assert np.percentile(step, 95) < 10 * np.median(step)
+
+
 def test_lle_fit_transform_returns_the_embedding():
     images = make_check_images(100)
     lle = LLEFeatures(n_components=3)
@@ -149,7 +165,8 @@ def test_lle_warns_when_the_neighbour_graph_is_disconnected():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"n_neighbors": 200}, "n_neighbors=200 must be at least 1 and below"),
-    ({"eigen_solver": "lobpcg"}, "eigen_solver must be one of"),
+    ({"eigen_solver": "arpack"}, "eigen_solver must be one of"),
+    ({"n_neighbors": 30, "n_landmarks": 25}, "and of landmarks \\(25\\)"),
     ({"n_components": 79}, "n_components=79 must be between 1 and"),
 ])
 def test_lle_rejects_bad_parameters(kwargs, message):
@@ -157,12 +174,12 @@ def test_lle_rejects_bad_parameters(kwargs, message):
         LLEFeatures(**kwargs).fit(make_check_images(80))
 
 
-def test_lle_matrix_annihilates_constants():
+def test_reconstruction_operator_annihilates_constants():
     w = np.full((5, 2), 0.5)
     ind = np.array([[1, 2], [0, 2], [1, 3], [2, 4], [3, 0]])
-    m = lle_matrix(w, ind)
-    np.testing.assert_allclose(m @ np.ones(5), 0.0, atol=1e-12)
-    vecs, vals = bottom_eigenvectors(m, 2, solver="dense")
+    a = reconstruction_operator(w, ind)
+    np.testing.assert_allclose(a @ np.ones(5), 0.0, atol=1e-12)
+    vecs, vals = bottom_eigenvectors(a, 2, solver="dense")
     np.testing.assert_allclose(np.ones(5) @ vecs, 0.0, atol=1e-10)
     assert np.all(np.diff(vals) >= -1e-12)
 
