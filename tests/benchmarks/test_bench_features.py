@@ -45,13 +45,14 @@ def bench_db() -> str:
 WORKER = textwrap.dedent("""
     import json, resource, sys, time, warnings
     db_path, n, name, params = sys.argv[1], int(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4])
-    from toolkit.database import load_database
+    import h5py
     from toolkit.registry import make_feature_extractor
-    db = load_database(db_path)
-    if len(db) < n:
-        raise SystemExit(f"{db_path} has only {len(db)} samples, {n} asked")
-    images = db.images[:n].copy()
-    del db
+    # only the n images are read (not the whole database), so that the base memory is the
+    # interpreter, the libraries and these images
+    with h5py.File(db_path, "r") as f:
+        if len(f["images"]) < n:
+            raise SystemExit(f"{db_path} has only {len(f['images'])} samples, {n} asked")
+        images = f["images"][:n]
     ext = make_feature_extractor(name, **params)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
