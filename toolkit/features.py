@@ -453,13 +453,16 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
     stages = bar(total=2, desc=f"features {name}: fit", disable=None if progress is None
                  else not progress, unit="stage")
     t0 = time.perf_counter()
-    extracted = np.empty((len(db), int(full_params.get("n_components", 0)) or 0), np.float64)
     train_idx = np.flatnonzero(train)
+    # the training rows come from the fit itself (LLE and UMAP place them there), the
+    # held-out ones from the out-of-sample transform
     e_train = np.asarray(extractor.fit_transform(db.images[train_idx]), dtype=np.float64)
     stages.update(1)
     stages.set_description(f"features {name}: transform held-out")
-    if extracted.shape[1] != e_train.shape[1]:
-        extracted = np.empty((len(db), e_train.shape[1]), np.float64)
+    if e_train.ndim != 2 or len(e_train) != len(train_idx):
+        raise ToolkitError(f"feature space {name!r} returned shape {e_train.shape} for "
+                           f"{len(train_idx)} images; expected (n_images, n_components)")
+    extracted = np.empty((len(db), e_train.shape[1]), np.float64)
     extracted[train_idx] = e_train
     test_idx = np.flatnonzero(~train)
     if test_idx.size:
