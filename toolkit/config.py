@@ -72,8 +72,10 @@ DEFAULTS: dict = {
         # lip-sync objective: "geometry" (mean of mouth height and width RMSE, pixels) or
         # "pixel" (pixel RMSE of the mouth images)
         "objective": "geometry",
-        # also treat smoothness as an objective and choose the point on the Pareto front
-        "pareto": True,
+        # true: lip-sync error and smoothness are both objectives, and the operating point
+        # is chosen on their Pareto front; false: the lowest lip-sync error is chosen (the
+        # front is still computed and shown)
+        "pareto": False,
         # log grid of the ratio alpha_c / alpha_t
         "ratio_min": 0.01,
         "ratio_max": 100.0,

@@ -16,9 +16,10 @@ Protocol
   height and width RMSE in pixels, or ``pixel`` = pixel RMSE) and, with ``train.pareto``,
   the smoothness: the 95th percentile of frame-to-frame pixel change relative to the
   recording's own (1 = as smooth as the recording; visible jumps raise it).
-* Operating point on the Pareto front (documented rule): each objective is normalised to
-  0..1 over the front, and the front point nearest the utopia point (0, 0) is chosen. With
-  ``pareto = false`` the point with the lowest lip-sync error is chosen.
+* Operating point: by default (``pareto = false``) the evaluated point with the lowest
+  lip-sync error (ties broken by smoothness). With ``pareto = true`` (documented rule): each
+  objective is normalised to 0..1 over the Pareto front, and the front point nearest the
+  utopia point (0, 0) is chosen. The front is computed and reported either way.
 * Cross-validation: the training targets are split into ``train.folds`` sequence folds; for
   each fold the grid ratio is chosen on the other folds and scored on this one, giving an
   estimate of the trained error on sequences that took no part in choosing it.
@@ -338,9 +339,10 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
 
 def _choose(evaluated, pareto: bool) -> dict:
     pts = np.array([[e["lip"], e["smooth"]] for e in evaluated])
-    if not pareto:
-        return evaluated[int(np.argmin(pts[:, 0]))]
     pts = np.nan_to_num(pts, nan=np.inf)
+    if not pareto:
+        # lowest lip-sync error; among equal errors the smoother one (so it is on the front)
+        return evaluated[int(np.lexsort((pts[:, 1], pts[:, 0]))[0])]
     front = pareto_front(pts)
     return evaluated[operating_point(pts, front)]
 
