@@ -40,22 +40,13 @@ def overrides_from_args(args) -> dict:
 
 
 def load_params_file(path) -> dict:
-    """The ``[costs]`` table of a trained.toml, checked like a config."""
-    from toolkit.config import load_config
+    """The cost parameters of a trained.toml as a config ``[costs]`` table."""
+    from toolkit.animate import load_params
 
-    import tomllib
-
-    from toolkit.errors import ConfigError
-
-    try:
-        data = tomllib.loads(open(path, encoding="utf-8").read())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such parameters file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    if "costs" not in data:
-        raise ConfigError(f"{path}: no [costs] table; expected a trained.toml from `toolkit train`")
-    return load_config(overrides={"costs": data["costs"]})["costs"]
+    costs = load_params(path).to_dict()
+    if costs["max_candidates"] is None:
+        costs["max_candidates"] = 0  # TOML has no null: 0 means no cap
+    return costs
 
 
 def run(args):
