@@ -7,26 +7,34 @@ O(n^3) time and O(n^2) memory (446 s and 6.6 GB for 20000 images here). This ver
 1. averages 2 x 2 pixel blocks (``downscale``) and reduces the images to ``pca_components``
    principal components (chunked randomized PCA, no float copy of the images), so that the
    neighbour search runs in 50 dimensions instead of 12288;
-2. solves LLE exactly on at most ``n_landmarks`` samples (a seeded random subset): their
-   ``n_neighbors`` nearest neighbours, barycentric weights (all samples in one batched
-   ``solve``), and the bottom eigenvectors of the sparse ``M = (I - W)^T (I - W)`` by
-   LOBPCG, preconditioned with a sparse LU of ``I - W + eps I`` (so the preconditioner is
-   nearly ``M^-1``: about 10-20 iterations);
-3. maps every other sample, and any new image, with LLE's own out-of-sample rule: its
-   barycentric weights over its nearest landmarks applied to their coordinates.
+2. finds every sample's ``n_neighbors`` nearest neighbours and barycentric weights (all
+   samples in one batched ``solve``), and the bottom eigenvectors of the sparse
+   ``M = (I - W)^T (I - W)`` by LOBPCG, preconditioned with a sparse LU of
+   ``I - W + eps I`` (nearly ``M^-1``, so LOBPCG needs 10-25 iterations). The result
+   equals scikit-learn's exact dense LLE of the same input (largest subspace angle below
+   0.001 degree on 5000 images);
+3. maps new images with LLE's own out-of-sample rule: their barycentric weights over
+   their nearest training samples applied to those samples' coordinates.
 
 The constant vector is removed exactly and the rest rotated onto ``M``'s eigenvectors
 (Rayleigh-Ritz), instead of dropping "the first" eigenvector, which is unreliable when the
 bottom of the spectrum is nearly degenerate.
 
-What was measured and rejected (20000 images of the built-in speaker, 20 neighbours):
-ARPACK shift-invert (scikit-learn's ``eigen_solver='arpack'``) spent 280 s and 2.1 GB in
-the sparse LU of ``M``; the LU of ``I - W`` itself fills to 76 M non-zeros (43 s, 1.9 GB);
-AMG-preconditioned LOBPCG (pyamg smoothed aggregation) did not converge in 500 iterations,
-``M`` being a squared, fourth-order operator. Both scale super-linearly in the number of
-samples; with landmarks the eigenproblem stays at a fixed size (5000: 1-2 s) and the rest
-is linear. The quality against scikit-learn's exact dense solution, with and without
-landmarks, is measured in ``tests/benchmarks/test_bench_features.py``.
+Cost, measured on 20000 images of the built-in speaker (2 shared cores): 55-90 s and
+1.3 GB, dominated by the LU of ``I - W`` (76 M non-zeros). That misses the 30 s target
+of issue 3. ``n_landmarks`` trades exactness for time: the eigenproblem is solved on a
+seeded random subset and the other samples are mapped out of sample (5000 landmarks:
+14-22 s and 0.6 GB), but the result is *not* the exact embedding (smallest subspace angle
+to the full solution 26 degrees, LLE cost 3e6 times higher at 20000 samples), so it is
+off by default.
+
+Measured and rejected for step 2: ARPACK shift-invert (scikit-learn's
+``eigen_solver='arpack'``) spent 280 s and 2.1 GB in the sparse LU of ``M``; the LU with
+the MMD ordering did not finish in 100 s; AMG-preconditioned LOBPCG (pyamg smoothed
+aggregation) did not converge in 500 iterations, ``M`` being a squared, fourth-order
+operator; an incomplete LU (spilu) broke LOBPCG down; the LU of a 6-neighbour ``I - W``
+as preconditioner did not converge in 300 iterations. The quality figures are printed by
+``tests/benchmarks/test_bench_features.py``.
 """
 
 from __future__ import annotations
@@ -199,9 +207,10 @@ class LLEFeatures(FeatureExtractor):
     downscale : int, default 2
         Average ``downscale`` x ``downscale`` pixel blocks before the PCA (1: none). Mouth
         shape lives in the low frequencies; this makes the PCA four times cheaper.
-    n_landmarks : int or None, default 5000
+    n_landmarks : int or None, default None
         Solve the eigenproblem on at most this many samples (a seeded random subset) and
-        map the others out of sample; None or 0: all samples (cost grows super-linearly).
+        map the others out of sample: much faster, but no longer the exact embedding (see
+        the module docstring). None or 0: all samples, exact.
     eigen_solver : {'lobpcg', 'dense'}, default 'lobpcg'
         'dense' is the exact O(n^3) LAPACK solver, for small problems and references.
     tol : float, default 1e-9
@@ -229,7 +238,7 @@ class LLEFeatures(FeatureExtractor):
     version = "2"
 
     def __init__(self, n_components=12, n_neighbors=20, reg=1e-3, pca_components=50,
-                 downscale=2, n_landmarks=5000, eigen_solver="lobpcg", tol=1e-9,
+                 downscale=2, n_landmarks=None, eigen_solver="lobpcg", tol=1e-9,
                  random_state=0):
         self.n_components = n_components
         self.n_neighbors = n_neighbors

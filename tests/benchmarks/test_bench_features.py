@@ -23,7 +23,10 @@ import numpy as np
 import pytest
 
 SIZES = (5000, 20000)
-PLUGINS = ("pca", "lle", "umap", "autoencoder")
+#: (label, plugin, parameters): every plugin at its defaults, and LLE's landmark mode
+CONFIGS = (("pca", "pca", {}), ("lle", "lle", {}),
+           ("lle-landmarks", "lle", {"n_landmarks": 5000}), ("umap", "umap", {}),
+           ("autoencoder", "autoencoder", {}))
 
 
 @pytest.fixture(scope="session")
@@ -76,16 +79,16 @@ def _run_worker(db, n, name, params=None, env=None):
 
 
 @pytest.mark.parametrize("n", SIZES)
-@pytest.mark.parametrize("name", PLUGINS)
-def test_bench_fit_time_and_peak_memory(benchmark, bench_db, name, n):
+@pytest.mark.parametrize("label, name, params", CONFIGS, ids=[c[0] for c in CONFIGS])
+def test_bench_fit_time_and_peak_memory(benchmark, bench_db, label, name, params, n):
     result = {}
 
     def run():
-        result.update(_run_worker(bench_db, n, name))
+        result.update(_run_worker(bench_db, n, name, params))
 
     benchmark.pedantic(run, rounds=1, iterations=1)
     benchmark.extra_info.update(result)
-    print(f"\n[bench] {name:<12} n={n:<6} fit {result['fit_s']:7.1f} s   peak "
+    print(f"\n[bench] {label:<14} n={n:<6} fit {result['fit_s']:7.1f} s   peak "
           f"{result['peak_mb']:7.0f} MB (base {result['base_mb']:5.0f} MB: interpreter, "
           f"libraries, images)   warnings: {result['warnings'] or 'none'}")
     assert result["shape"] == [n, 12]
@@ -111,7 +114,8 @@ def _compare(y, ref, m):
     cost = float(np.trace(q.T @ (m @ q)))
     rq, _ = np.linalg.qr(ref - ref.mean(axis=0))
     ref_cost = float(np.trace(rq.T @ (m @ rq)))
-    return {"max_angle_deg": float(np.degrees(subspace_angles(yc, ref)).max()),
+    angles = np.degrees(subspace_angles(yc, ref))
+    return {"max_angle_deg": float(angles.max()), "median_angle_deg": float(np.median(angles)),
             "procrustes": float(procrustes(ref, y)[2]),
             "cost": cost, "exact_cost": ref_cost, "cost_ratio": cost / ref_cost}
 
@@ -151,7 +155,8 @@ def test_bench_lle_quality_against_sklearn_exact_dense(benchmark, bench_db):
     print("\n[bench] LLE quality on 5000 images (cost = trace(Y^T M Y), Y orthonormal; "
           "ratio 1 = as good as exact)")
     for label, r in rows.items():
-        print(f"[bench]   {label:<52} max subspace angle {r['max_angle_deg']:8.3f} deg   "
+        print(f"[bench]   {label:<52} subspace angles: max {r['max_angle_deg']:6.2f}, median "
+              f"{r['median_angle_deg']:6.2f} deg   "
               f"Procrustes {r['procrustes']:.2e}   cost ratio {r['cost_ratio']:.4f}")
     first = rows["all 5000 landmarks vs sklearn dense on reduced input"]
     assert first["max_angle_deg"] < 1.0 and first["cost_ratio"] < 1.001
@@ -189,3 +194,39 @@ def test_bench_umap_numba_cache_is_reused_between_runs(benchmark, tmp_path):
     assert any((tmp_path / "numba").rglob("*.nbi")), "numba wrote no cache index"
     first, second = times.values()
     assert second["import_s"] + second["fit_s"] < first["import_s"] + first["fit_s"]
+
+
+def test_bench_lle_landmarks_against_the_full_solution_at_20000(benchmark, bench_db):
+    """The landmark mode (5000 of 20000) against the exact sparse solution on all 20000."""
+    import h5py
+    from scipy.linalg import subspace_angles
+
+    from toolkit_plugins.lle import LLEFeatures, barycenter_weights, reconstruction_operator
+
+    with h5py.File(bench_db, "r") as f:
+        images = f["images"][:20000]
+    out = {}
+
+    def run():
+        full = LLEFeatures().fit(images)
+        land = LLEFeatures(n_landmarks=5000).fit(images)
+        z = full.landmark_reduced_
+        ind = full.nn_.kneighbors(z, n_neighbors=21, return_distance=False)[:, 1:]
+        a = reconstruction_operator(barycenter_weights(z, z[ind], 1e-3), ind)
+        m = (a.T @ a).tocsr()
+
+        def cost(y):
+            q, _ = np.linalg.qr(y - y.mean(axis=0))
+            return float(np.trace(q.T @ (m @ q)))
+
+        angles = np.degrees(subspace_angles(land.embedding_ - land.embedding_.mean(axis=0),
+                                            full.embedding_))
+        out.update(min_angle_deg=float(angles.min()), max_angle_deg=float(angles.max()),
+                   cost_ratio=cost(land.embedding_) / cost(full.embedding_))
+
+    benchmark.pedantic(run, rounds=1, iterations=1)
+    benchmark.extra_info.update(out)
+    print(f"\n[bench] LLE 5000 landmarks vs exact on 20000: subspace angles "
+          f"{out['min_angle_deg']:.1f} .. {out['max_angle_deg']:.1f} deg, "
+          f"cost ratio {out['cost_ratio']:.3g}")
+    assert out["cost_ratio"] >= 1 - 1e-6  # the exact solution minimises the cost
