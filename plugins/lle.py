@@ -47,7 +47,7 @@ from toolkit.features import FeatureExtractor
 
 EIGEN_SOLVERS = ("lobpcg", "dense")
 #: Below this many samples the dense solver is used anyway (faster, and exact).
-DENSE_BELOW = 1000
+DENSE_BELOW = 2000
 #: Up to this many samples a failed LOBPCG falls back to the dense solver (8000: 0.5 GB).
 DENSE_FALLBACK_MAX = 8000
 
