@@ -26,6 +26,8 @@ def run(args):
             for name in sorted(plugins):
                 info = plugins[name]
                 pkg = f"{info.package or '-'} {info.version or ''}".strip()
-                status = "ok" if info.ok else f"FAILED: {info.error}"
-                print(f"  {name:<14} {pkg:<22} {info.value:<40} {status}")
+                own = getattr(info.cls, "version", None) if info.ok else None
+                status = (f"ok (plugin version {own})" if own else "ok") if info.ok \
+                    else f"FAILED: {info.error}"
+                print(f"  {name:<12} {pkg:<16} {info.value:<48} {status}")
     return 0
