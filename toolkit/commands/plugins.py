@@ -7,7 +7,8 @@ def register(sub):
     p = sub.add_parser("plugins", help="list installed feature-space and selector plugins",
                        description="List the plugins found through the entry points "
                        "'toolkit.features' and 'toolkit.selectors', with their package "
-                       "versions; a plugin that fails to load is listed with its error.")
+                       "versions and the plugin's own version (v...); a plugin that fails to "
+                       "load is listed with its error.")
     p.set_defaults(func=run)
 
 
@@ -26,8 +27,7 @@ def run(args):
             for name in sorted(plugins):
                 info = plugins[name]
                 pkg = f"{info.package or '-'} {info.version or ''}".strip()
-                own = getattr(info.cls, "version", None) if info.ok else None
-                status = (f"ok (plugin version {own})" if own else "ok") if info.ok \
-                    else f"FAILED: {info.error}"
-                print(f"  {name:<12} {pkg:<16} {info.value:<48} {status}")
+                own = (getattr(info.cls, "version", None) if info.ok else None) or "-"
+                status = "ok" if info.ok else f"FAILED: {info.error}"
+                print(f"  {name:<12} {pkg:<16} v{own!s:<6} {info.value:<48} {status}")
     return 0
