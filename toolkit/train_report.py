@@ -64,8 +64,10 @@ def figures(res) -> dict:
     ax.set_title("Pareto front on the training sequences", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
+    rule = ("nearest the utopia point after normalising both objectives over the front"
+            if res["pareto"] else "the lowest lip-sync error")
     figs["pareto"] = (_fig_png(fig), "All evaluated parameter sets, the Pareto front and the "
-                      "chosen operating point (nearest the utopia point after normalisation).")
+                      f"chosen operating point ({rule}).")
 
     per = res["test"]["per_sequence"]
     seqs = sorted(per["trained"])
