@@ -10,7 +10,8 @@ memory of one run).
 
 The database is the built-in speaker at ``$TOOLKIT_BENCH_DB`` (default ``/tmp/bi20k.h5``)
 with 12 PCA components plus the mouth geometry, scaled to natural frame steps; when that
-file is absent, synthetic arrays of the same size with a speech-like phone distribution.
+file is absent, the built-in speaker is generated at 20000 frames (once, in
+``~/.cache/toolkit/bench``).
 
 Run: ``pytest tests/benchmarks/test_bench_selection.py --benchmarks -s``.
 """
@@ -36,38 +37,6 @@ SECONDS = 10.0
 D = 14
 
 
-def _synthetic(n=N_SAMPLES, d=D, seed=0, frames=133):
-    """Arrays shaped like the built-in speaker: sentences with silences, Zipf-like phones."""
-    rng = np.random.default_rng(seed)
-    inv = DEFAULT_INVENTORY
-    sil, sp = inv.index("SIL"), inv.index("SP")
-    w = 1.0 / np.arange(1, 40) ** 0.8
-    w /= w.sum()
-    speech = rng.permutation(39)
-    os_, fn, ph = [], [], []
-    s = total = 0
-    while total < n:
-        lab = [sil] * int(rng.integers(6, 14))
-        while len(lab) < frames - 8:
-            lab += [int(speech[rng.choice(39, p=w)])] * int(rng.integers(2, 6))
-            if rng.random() < 0.05:
-                lab += [sp] * 3
-        lab += [sil] * int(rng.integers(6, 14))
-        lab = lab[: n - total]
-        os_.append(np.full(len(lab), s))
-        fn.append(np.arange(len(lab)))
-        ph.append(lab)
-        s += 1
-        total += len(lab)
-    os_, fn, ph = map(np.concatenate, (os_, fn, ph))
-    X = rng.normal(scale=3.0, size=(len(inv), d))[ph] + rng.normal(size=(n, d))
-    k = np.ones(5) / 5  # smooth along time, so consecutive frames are close
-    X = np.stack([np.convolve(X[:, c], k, mode="same") for c in range(d)], axis=1)
-    step = np.linalg.norm(np.diff(X, axis=0), axis=1)[np.diff(os_) == 0]
-    X /= np.median(step)
-    return X, os_, fn, ph, inv, "synthetic arrays"
-
-
 def _held_out_targets(os_, fn, ph, inv, alignments=None):
     """250 targets: labels of the first sequences, end to end; those sequences are held out."""
     labels, held = [], []
@@ -86,25 +55,29 @@ def _held_out_targets(os_, fn, ph, inv, alignments=None):
 
 @pytest.fixture(scope="module")
 def case():
+    from toolkit.database import load_database
+    from toolkit.features import fit_feature_space
+
     path = os.environ.get("TOOLKIT_BENCH_DB", "/tmp/bi20k.h5")
-    if os.path.exists(path):
-        from toolkit.database import load_database
-        from toolkit.features import fit_feature_space
+    if not os.path.exists(path):
+        # the built-in speaker at 20000 frames, generated once (shared with the feature benchmark)
+        from pathlib import Path
 
-        db = load_database(path)
+        from toolkit.speaker import make_corpus
 
-        def al(o):
-            return targets_from_alignment(db.alignment(o), db.fps, db.inventory,
-                                          n_frames=len(db.sequence_indices(o)))
+        path = str(Path.home() / ".cache" / "toolkit" / "bench" / "speaker20k.h5")
+        if not os.path.exists(path):
+            make_corpus(path, minutes=N_SAMPLES / FPS / 60, fps=FPS, size=64, seed=0)
+    db = load_database(path)
 
-        targets, held = _held_out_targets(db.os, db.fn, db.phone, db.inventory, al)
-        space = fit_feature_space(db, "pca", {"n_components": D - 2}, exclude_os=held)
-        arrays = (space.features, db.os, db.fn, db.phone, db.inventory,
-                  f"{path} ({len(db)} samples, pca)")
-    else:
-        arrays = _synthetic()
-        targets, held = _held_out_targets(*arrays[1:5])
-    X, os_, fn, ph, inv, what = arrays
+    def al(o):
+        return targets_from_alignment(db.alignment(o), db.fps, db.inventory,
+                                      n_frames=len(db.sequence_indices(o)))
+
+    targets, held = _held_out_targets(db.os, db.fn, db.phone, db.inventory, al)
+    space = fit_feature_space(db, "pca", {"n_components": D - 2}, exclude_os=held)
+    X, os_, fn, ph, inv = space.features, db.os, db.fn, db.phone, db.inventory
+    what = f"{path} ({len(db)} samples, pca)"
     print(f"\nbenchmark database: {what}; {len(targets)} targets ({targets.duration:g} s), "
           f"held out {len(held)} sequences")
     return {"X": X, "os": os_, "fn": fn, "ph": ph, "inv": inv, "targets": targets,
