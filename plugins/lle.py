@@ -324,15 +324,6 @@ class LLEFeatures(FeatureExtractor):
         self.embedding_ = embedding
         return self
 
-    def fit_transform(self, images, y=None, **fit_params):
-        """Fit and return ``embedding_``, the training images' own LLE coordinates.
-
-        Returns
-        -------
-        ndarray of shape (n_samples, n_components), float64
-        """
-        return self.fit(images).embedding_.copy()
-
     def _map(self, z):
         """Barycentric out-of-sample map of reduced points ``z`` (n, p) onto the landmarks."""
         out = np.empty((len(z), self.landmark_embedding_.shape[1]), np.float64)

@@ -122,15 +122,6 @@ class UMAPFeatures(FeatureExtractor):
             self.embedding_ = np.asarray(self.umap_.fit_transform(z), dtype=np.float64)
         return self
 
-    def fit_transform(self, images, y=None, **fit_params):
-        """Fit and return ``embedding_``, the training images' own UMAP coordinates.
-
-        Returns
-        -------
-        ndarray of shape (n_samples, n_components), float64
-        """
-        return self.fit(images).embedding_.copy()
-
     def _transform(self, images):
         import warnings
 

@@ -150,14 +150,19 @@ class FeatureExtractor(TransformerMixin, BaseEstimator):
     def fit_transform(self, images, y=None, **fit_params) -> np.ndarray:
         """``fit(images)`` then the coordinates of the training images.
 
-        Subclasses whose training coordinates come out of the fit itself (LLE, UMAP)
-        override this to return them instead of re-mapping the training images.
+        An extractor whose fit places the training images itself (LLE, UMAP) stores them as
+        ``embedding_``; those are returned instead of re-mapping the training images out of
+        sample, which would give slightly different coordinates.
 
         Returns
         -------
         features : ndarray of shape (n_samples, n_components), float64
         """
-        return self.fit(images).transform(images)
+        self.fit(images)
+        embedding = getattr(self, "embedding_", None)
+        if embedding is not None:
+            return np.array(embedding, dtype=np.float64, copy=True)
+        return self.transform(images)
 
     def get_feature_names_out(self, input_features=None):
         """``['<name>0', '<name>1', ...]``, one per output coordinate."""
