@@ -5,14 +5,12 @@ from __future__ import annotations
 import csv
 import json
 
-import numpy as np
 import pytest
 
 from toolkit.cli import main
 from toolkit.config import load_config
 from toolkit.errors import ConfigError, PluginError
 from toolkit.harness import load_results, run_compare, split_sequences, write_results
-from toolkit.report import render_report
 
 
 def small_cfg(db_path, **extra):

@@ -322,7 +322,7 @@ def _sections(res):
 
 def render_markdown(res, fig_names: dict) -> str:
     intro, (h, rows), (ch, crows), tests, failed = _sections(res)
-    md = [f"# Comparison report", ""] + [f"- {x}" for x in intro] + [""]
+    md = ["# Comparison report", ""] + [f"- {x}" for x in intro] + [""]
     md += ["## Summary", "", "`*` best, `~` not significantly different from the best "
            f"(paired Wilcoxon signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
            "`feature_distance` is measured in each feature space's own units and is not "
@@ -341,24 +341,42 @@ def render_markdown(res, fig_names: dict) -> str:
     return "\n".join(md)
 
 
+def _html_table(header, rows, cls="") -> str:
+    """An HTML table; a cell ending in `` *`` is shown bold with a star, `` ~`` with a ≈."""
+    e = html.escape
+    out = [f'<table class="{cls}"><tr>' + "".join(f"<th>{e(str(x))}</th>" for x in header)
+           + "</tr>"]
+    for r in rows:
+        cells = []
+        for c in r:
+            s = e(str(c))
+            if s.endswith(" *"):
+                s = f"<b>{s[:-2]}</b>&nbsp;&#9733;"
+            elif s.endswith(" ~"):
+                s = f"{s[:-2]}&nbsp;&asymp;"
+            cells.append(f"<td>{s}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    return "\n".join(out) + "</table>"
+
+
+_STYLE = ("body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;}"
+          "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
+          "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
+          "th{background:#f0f0f0}td:first-child{text-align:left}"
+          "figure{margin:1.5em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}"
+          "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}")
+
+
+def _html_page(title: str, body: list) -> str:
+    """A self-contained HTML page around ``body`` (a list of HTML fragments)."""
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+            f"</title><style>{_STYLE}</style></head><body>" + "\n".join(body)
+            + "</body></html>\n")
+
+
 def render_html(res, figs: dict) -> str:
     intro, (h, rows), (ch, crows), tests, failed = _sections(res)
     e = html.escape
-
-    def table(header, rows, cls=""):
-        out = [f'<table class="{cls}"><tr>' + "".join(f"<th>{e(str(x))}</th>" for x in header)
-               + "</tr>"]
-        for r in rows:
-            cells = []
-            for c in r:
-                s = e(str(c))
-                if s.endswith(" *"):
-                    s = f"<b>{s[:-2]}</b>&nbsp;&#9733;"
-                elif s.endswith(" ~"):
-                    s = f"{s[:-2]}&nbsp;&asymp;"
-                cells.append(f"<td>{s}</td>")
-            out.append("<tr>" + "".join(cells) + "</tr>")
-        return "\n".join(out) + "</table>"
 
     def md_inline(s):
         s = e(s)
@@ -372,28 +390,21 @@ def render_html(res, figs: dict) -> str:
             "<p>&#9733; best; &asymp; not significantly different from the best (paired Wilcoxon "
             f"signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
             "<code>feature_distance</code> is in each feature space's own units and is not "
-            "comparable across feature spaces.</p>", table(h, rows, "summary"),
-            "<h2>Means with bootstrap 95% confidence intervals</h2>", table(ch, crows)]
+            "comparable across feature spaces.</p>", _html_table(h, rows, "summary"),
+            "<h2>Means with bootstrap 95% confidence intervals</h2>", _html_table(ch, crows)]
     for name, (png, caption) in figs.items():
         b64 = base64.b64encode(png).decode("ascii")
         body += [f'<figure><img alt="{e(name)}" src="data:image/png;base64,{b64}">'
                  f"<figcaption>{e(caption)}</figcaption></figure>"]
     if tests:
-        body += ["<h2>Paired tests</h2>", table(["metric", "a", "b", "n", "median a-b", "p",
+        body += ["<h2>Paired tests</h2>", _html_table(["metric", "a", "b", "n", "median a-b", "p",
                                                  "p (Holm)", "significant"], tests)]
     if failed:
-        body += ["<h2>Failed combinations</h2>", table(["combination", "error"], failed)]
+        body += ["<h2>Failed combinations</h2>", _html_table(["combination", "error"], failed)]
     repro = json.dumps({"config": res["config"], "environment": res["environment"],
                         "plugins": res["plugins"], "corpus": res["corpus"]}, indent=1)
     body += ["<h2>Reproduction</h2>", f"<pre>{e(repro)}</pre>"]
-    style = ("body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;}"
-             "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
-             "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
-             "th{background:#f0f0f0}td:first-child{text-align:left}"
-             "figure{margin:1.5em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}"
-             "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}")
-    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>toolkit comparison</title>"
-            f"<style>{style}</style></head><body>" + "\n".join(body) + "</body></html>\n")
+    return _html_page("toolkit comparison", body)
 
 
 def render_report(res: dict, out_dir) -> dict:

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from toolkit._io import write_bytes_atomic, write_text_atomic
-from toolkit.report import _fig_png, _fmt, _md_table
+from toolkit.report import _fig_png, _fmt, _html_page, _html_table, _md_table
 
 
 def figures(res) -> dict:
@@ -140,26 +140,15 @@ def render_train_report(res: dict, out_dir) -> dict:
            "environment": res["environment"]}, indent=1), "```", ""]
     write_text_atomic(out / "report.md", "\n".join(md))
     e = html.escape
-
-    def table(h, rs):
-        return ("<table><tr>" + "".join(f"<th>{e(str(x))}</th>" for x in h) + "</tr>"
-                + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>" for r in rs)
-                + "</table>")
     body = ["<h1>Training report</h1>",
             "<ul>" + "".join(f"<li>{e(x).replace('`', '')}</li>" for x in _intro(res)) + "</ul>",
             "<h2>Held-out test sequences: trained against default parameters</h2>",
-            table(HEAD_TEST, rows), "<h2>Parameters</h2>",
-            table(["parameter", "default", "trained"], params),
-            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", table(HEAD_CV, cv)]
+            _html_table(HEAD_TEST, rows), "<h2>Parameters</h2>",
+            _html_table(["parameter", "default", "trained"], params),
+            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", _html_table(HEAD_CV, cv)]
     for name, (png, cap) in figs.items():
         body.append(f'<figure><img alt="{name}" src="data:image/png;base64,'
                     f'{base64.b64encode(png).decode()}"><figcaption>{e(cap)}</figcaption></figure>')
     body.append(f"<h2>Reproduction</h2><pre>{e(json.dumps({'config': res['config'], 'environment': res['environment']}, indent=1))}</pre>")
-    style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
-             "table{border-collapse:collapse;margin:1em 0;font-size:13px}td,th{border:1px solid #ccc;"
-             "padding:3px 7px}th{background:#f0f0f0}img{max-width:100%}pre{background:#f7f7f7;"
-             "padding:1em;font-size:12px;overflow:auto}")
-    write_text_atomic(out / "report.html", "<!DOCTYPE html><html><head><meta charset='utf-8'>"
-                      f"<title>toolkit training</title><style>{style}</style></head><body>"
-                      + "\n".join(body) + "</body></html>\n")
+    write_text_atomic(out / "report.html", _html_page("toolkit training", body))
     return {"html": out / "report.html", "md": out / "report.md"}

@@ -26,7 +26,6 @@ import pytest
 
 from toolkit.costs import CostParams
 from toolkit.lattice import build_lattice
-from toolkit.phones import DEFAULT_INVENTORY
 from toolkit.targets import Targets, targets_from_alignment
 
 pytest.importorskip("pytest_benchmark")
