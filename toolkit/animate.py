@@ -224,7 +224,7 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
         from toolkit.progress import progress as make_bar
 
         bar = make_bar(total=len(indices), desc="video", unit="frame",
-                       disable=None if progress is None else not progress)
+                       show=progress)
     t = time.perf_counter()
     # only the strip's frames are kept, so long texts stream through in constant memory
     wanted = set(strip_frame_numbers(len(indices))) if strip is not None else set()

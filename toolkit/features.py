@@ -455,8 +455,7 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
             space.cache_path = str(path)
             return space
 
-    stages = bar(total=2, desc=f"features {name}: fit", disable=None if progress is None
-                 else not progress, unit="stage")
+    stages = bar(total=2, desc=f"features {name}: fit", show=progress, unit="stage")
     t0 = time.perf_counter()
     train_idx = np.flatnonzero(train)
     # the training rows come from the fit itself (LLE and UMAP place them there), the

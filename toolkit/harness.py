@@ -192,7 +192,7 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
     work = (delayed(_select_one)(light, spaces[f].features, o, test_os, s, sel_params[s], params,
                                  allow_own) for f, s, o in tasks)
     it = Parallel(n_jobs=jobs, return_as="generator")(work)
-    outputs = list(bar(it, total=len(tasks), desc="selecting", unit="seq", disable=None if progress is None else not progress))
+    outputs = list(bar(it, total=len(tasks), desc="selecting", unit="seq", show=progress))
 
     # 3. scoring against the recordings
     combos: dict[str, dict] = {}

@@ -212,7 +212,6 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     from toolkit.progress import progress as bar
 
     video, alignment, db_path = Path(video), Path(alignment), Path(db_path)
-    disable = None if progress is None else not progress
     warnings = []
     if size < 8:
         raise IngestError(f"--size {size}: mouth images must be at least 8 pixels wide")
@@ -256,7 +255,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     _check_duration(align, alignment, video, n, fps)
 
     # --- facial points and head pose --------------------------------------------------
-    fp = _facial_points(video, landmarks, n, min_confidence, bar, disable)
+    fp = _facial_points(video, landmarks, n, min_confidence, bar, progress)
     ok, reasons, poses, res, mouth = _head_pose(fp, landmarks or video, size, iod_fraction,
                                                 smooth)
     usable = usable_background(ok, max_gap) if background else np.zeros(n, bool)
@@ -268,7 +267,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     import cv2
 
     for i, img in enumerate(bar(iter_frames(video), total=n, desc="cutting mouths",
-                                disable=disable, unit="frame")):
+                                show=progress, unit="frame")):
         count += 1
         if i >= n:
             continue
@@ -353,7 +352,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     return summary
 
 
-def _facial_points(video, landmarks, n, min_confidence, bar, disable) -> FacePoints:
+def _facial_points(video, landmarks, n, min_confidence, bar, progress) -> FacePoints:
     """Points of every frame, from the landmarks file or the built-in tracker."""
     if landmarks is not None:
         fp = read_landmarks(landmarks, min_confidence=min_confidence)
@@ -365,7 +364,7 @@ def _facial_points(video, landmarks, n, min_confidence, bar, disable) -> FacePoi
     else:
         tracker = FaceTracker()
         count = 0
-        for img in bar(iter_frames(video), total=n, desc="tracking the head", disable=disable,
+        for img in bar(iter_frames(video), total=n, desc="tracking the head", show=progress,
                        unit="frame"):
             tracker.update(img)
             count += 1

@@ -6,14 +6,16 @@ import os
 import sys
 
 
-def progress(iterable=None, *, total=None, desc=None, disable=None, unit="it"):
+def progress(iterable=None, *, total=None, desc=None, show=None, unit="it"):
     """Wrap ``iterable`` in a tqdm bar on stderr.
 
-    The bar is off when stderr is not a terminal or when ``TOOLKIT_PROGRESS=0``, so logs and
-    test output stay clean; ``disable`` forces either way.
+    ``show`` is what the toolkit's functions take as their ``progress`` argument: True or
+    False forces the bar on or off; None shows it only when stderr is a terminal and
+    ``TOOLKIT_PROGRESS`` is not ``0``, so logs and test output stay clean.
     """
     from tqdm.auto import tqdm
 
+    disable = None if show is None else not show
     if disable is None:
         env = os.environ.get("TOOLKIT_PROGRESS")
         disable = (env == "0") if env is not None else not sys.stderr.isatty()

@@ -214,7 +214,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     # 1. log grid of the ratio
     ratios = np.logspace(np.log10(tc["ratio_min"]), np.log10(tc["ratio_max"]), tc["grid_points"])
     grid = []
-    for r in bar(ratios, desc="ratio grid", unit="pt", disable=None if progress is None else not progress):
+    for r in bar(ratios, desc="ratio grid", unit="pt", show=progress):
         grid.append(ev(base.replace(alpha_t=1.0, alpha_c=float(r)), tag="grid"))
     lips = np.array([g["lip"] for g in grid])
     best_i = int(np.argmin(lips))
@@ -259,7 +259,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
         srng = np.random.default_rng(cfg["run"]["seed"] + 1)
         start = chosen
         for _ in bar(range(int(tc["budget"])), desc="further search", unit="eval",
-                     disable=None if progress is None else not progress):
+                     show=progress):
             kw = {}
             for name in tc["search"]:
                 kind, *spec = SEARCH_SPACE[name]

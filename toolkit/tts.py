@@ -381,7 +381,7 @@ def synthesize(text: str, voice: str = "en-us", rate: int | None = None,
             from toolkit.progress import progress as bar
 
             pieces_it = bar(pieces, desc="speech", unit="chunk",
-                            disable=None if progress is None else not progress)
+                            show=progress)
         else:
             pieces_it = pieces
         audios, labels, bounds, offset = [], [], [], 0

@@ -151,7 +151,7 @@ def make_corpus(out, minutes: float = 10.0, fps: float = 25.0, size: int = 64, s
     width = max(4, len(str(len(plan))))
     pos = 0
     with bar(total=n_total, desc="rendering the built-in speaker", unit="frame",
-             disable=None if progress is None else not progress) as pbar:
+             show=progress) as pbar:
         for i, (text, timed) in enumerate(plan):
             rng = np.random.default_rng(np.random.SeedSequence([seed, 1, i]))
             n = timed.n_frames
