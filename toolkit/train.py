@@ -91,7 +91,7 @@ class Evaluator:
     """
 
     def __init__(self, db, space, targets_os, exclude_os, selector_name, selector_params,
-                 objective, jobs=1, store=None, progress=None):
+                 objective, jobs=1, store=None):
         self.db = db
         self.space = space
         self.targets_os = list(targets_os)
@@ -101,7 +101,6 @@ class Evaluator:
         self.objective = objective
         self.jobs = jobs
         self.store = Path(store) if store else None
-        self.progress = progress
         self.done: dict[str, dict] = {}
         self._light = None
         ident = json.dumps([db.content_hash, space.name, space.params, self.targets_os,
@@ -207,7 +206,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
                               progress=progress)
     sel_params = dict(cfg["selectors"]["params"].get(selector_name, {}))
     ev = Evaluator(db, space, targets, test_os, selector_name, sel_params, lip_name, jobs,
-                   store=out_dir / "evaluations.jsonl", progress=progress)
+                   store=out_dir / "evaluations.jsonl")
     if ev.done:
         log(f"  resuming: {len(ev.done)} evaluations already done in {ev.store}")
 

@@ -24,9 +24,9 @@ def figures(res) -> dict:
     lip = np.array([e["lip"] for e in ev])
     sm = np.array([e["smooth"] if e["smooth"] is not None else np.nan for e in ev], float)
     tags = np.array([e["tag"] for e in ev])
-    ratio_only = np.array([set(e["params"]) and all(
-        e["params"][k] == res["default_params"][k] for k in e["params"]
-        if k not in ("alpha_c", "alpha_t")) for e in ev])
+    # points that differ from the defaults in the weights only (not the further search)
+    ratio_only = np.array([all(v == res["default_params"][k] for k, v in e["params"].items()
+                               if k not in ("alpha_c", "alpha_t")) for e in ev])
 
     fig, ax = plt.subplots(figsize=(8, 4))
     sel = ratio_only
