@@ -21,8 +21,43 @@ def _rows(images) -> np.ndarray:
     return np.ascontiguousarray(images).reshape(len(images), -1)
 
 
+def box_sums(images, factor: int) -> np.ndarray:
+    """Exact sums of ``factor`` x ``factor`` pixel blocks, as uint16.
+
+    Parameters
+    ----------
+    images : ndarray of shape (n, h, w, 3), uint8
+        ``h`` and ``w`` are cropped to multiples of ``factor``.
+    factor : int
+        Between 1 and 16 (255 * 16^2 still fits uint16); 1 gives the pixels as uint16.
+
+    Returns
+    -------
+    ndarray of shape (n, h // factor, w // factor, 3), uint16
+        Divided by ``factor ** 2`` these are the box-filtered images, without rounding.
+    """
+    factor = int(factor)
+    if not 1 <= factor <= 16:
+        raise ValueError(f"downscale factor must be between 1 and 16, got {factor}")
+    n, h, w, c = images.shape
+    hh, ww = h // factor, w // factor
+    if hh == 0 or ww == 0:
+        raise ValueError(f"cannot downscale {h}x{w} images by {factor}")
+    out = np.empty((n, hh, ww, c), np.uint16)
+    for s in range(0, n, CHUNK):
+        part = images[s:s + CHUNK, :hh * factor, :ww * factor]
+        # the sum of factor^2 strided views: 10x faster than a two-axis reduction of a
+        # reshaped array
+        total = out[s:s + CHUNK]
+        total[...] = 0
+        for dy in range(factor):
+            for dx in range(factor):
+                total += part[:, dy::factor, dx::factor]
+    return out
+
+
 def downscale(images, factor: int) -> np.ndarray:
-    """Average ``factor`` x ``factor`` pixel blocks (box filter), keeping uint8.
+    """Average ``factor`` x ``factor`` pixel blocks (box filter), rounded back to uint8.
 
     Parameters
     ----------
@@ -38,15 +73,12 @@ def downscale(images, factor: int) -> np.ndarray:
     factor = int(factor)
     if factor <= 1:
         return images
-    n, h, w, c = images.shape
-    hh, ww = h // factor, w // factor
-    if hh == 0 or ww == 0:
-        raise ValueError(f"cannot downscale {h}x{w} images by {factor}")
-    out = np.empty((n, hh, ww, c), np.uint8)
-    for s in range(0, n, CHUNK):
-        part = images[s:s + CHUNK, :hh * factor, :ww * factor].astype(np.float32)
-        part = part.reshape(len(part), hh, factor, ww, factor, c).mean(axis=(2, 4))
-        out[s:s + CHUNK] = np.rint(part).astype(np.uint8)
+    sums = box_sums(images, factor)
+    out = np.empty(sums.shape, np.uint8)
+    for s in range(0, len(sums), CHUNK):
+        part = sums[s:s + CHUNK].astype(np.float32)
+        part *= np.float32(1 / factor ** 2)
+        out[s:s + CHUNK] = np.rint(part)
     return out
 
 

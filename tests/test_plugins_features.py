@@ -111,6 +111,70 @@ def test_lle_solver_matches_sklearn_dense_lle_on_the_same_input():
     assert ours.reconstruction_error_ <= ref.reconstruction_error_ * (1 + 1e-3) + 1e-12
 
 
+def test_lle_default_equals_sklearn_dense_lle_of_the_box_filtered_images():
+    """The PCA only proposes candidates: neighbours and weights are those of the 2 x 2
+    box-filtered pixels, so the result is scikit-learn's exact LLE of those images."""
+    from scipy.linalg import subspace_angles
+    from sklearn.manifold import LocallyLinearEmbedding
+
+    from toolkit_plugins.pca import box_sums
+
+    images = make_check_images(400, size=32)
+    ours = LLEFeatures(n_components=4, n_neighbors=12, pca_components=10).fit(images)
+    x = box_sums(images, 2).reshape(400, -1) / (4 * 255.0)
+    ref = LocallyLinearEmbedding(n_neighbors=12, n_components=4, eigen_solver="dense",
+                                 reg=1e-3).fit(x)
+    angles = np.degrees(subspace_angles(ours.embedding_, ref.embedding_))
+    assert angles.max() < 0.1, angles
+    np.testing.assert_allclose(ours.reconstruction_error_, ref.reconstruction_error_,
+                               rtol=1e-4)
+
+
+@pytest.mark.parametrize("n_candidates", [6, 40], ids=["few-candidates", "default-like"])
+def test_lle_exact_neighbours_equal_a_brute_force_search(n_candidates):
+    from sklearn.neighbors import NearestNeighbors
+
+    from toolkit_plugins.lle import exact_neighbours, query_blocks
+    from toolkit_plugins.pca import box_sums
+
+    images = make_check_images(600, size=16, seed=4)
+    sums = box_sums(images, 1).reshape(600, -1)
+    x = sums / 255.0
+    # a 3-D orthonormal projection proposes the candidates
+    basis = np.linalg.qr(np.random.default_rng(0).standard_normal((x.shape[1], 3)))[0]
+    z = x @ basis
+    index = NearestNeighbors().fit(z)
+    got, settled = exact_neighbours(sums, z, sums, index, 5, n_candidates, 1 / 255.0,
+                                    self_index=np.arange(600))
+    d = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    np.fill_diagonal(d, np.inf)
+    want = np.argsort(d, axis=1, kind="stable")[:, :5]
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    if n_candidates == 6:
+        assert settled < 0.9  # the brute-force search did the rest
+    # held-out queries (no self to exclude) against the first 400 as training rows
+    index = NearestNeighbors().fit(z[:400])
+    got, _ = exact_neighbours(sums[400:], z[400:], sums[:400], index, 5, n_candidates,
+                              1 / 255.0)
+    want = np.argsort(d[400:, :400], axis=1, kind="stable")[:, :5]
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    assert len(query_blocks(want, 128, graph=False)) == 2
+
+
+def test_lle_local_grams_equal_the_direct_products():
+    from toolkit_plugins.lle import local_grams, query_blocks
+    from toolkit_plugins.pca import box_sums
+
+    images = make_check_images(300, size=16, seed=5)
+    sums = box_sums(images, 2).reshape(300, -1)
+    x = sums / (4 * 255.0)
+    nbr = np.random.default_rng(1).integers(0, 300, size=(300, 7))
+    gram = local_grams(sums, sums, nbr, 1 / (4 * 255.0), query_blocks(nbr, 64))
+    diff = x[nbr] - x[:, None, :]
+    want = np.einsum("nkd,njd->nkj", diff, diff)
+    np.testing.assert_allclose(gram, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
+
+
 def test_lle_lobpcg_and_dense_solvers_agree():
     from toolkit_plugins.lle import DENSE_BELOW
 
@@ -119,6 +183,56 @@ def test_lle_lobpcg_and_dense_solvers_agree():
     b = LLEFeatures(n_components=3, eigen_solver="dense").fit(images)
     np.testing.assert_allclose(a.eigenvalues_, b.eigenvalues_, rtol=1e-5, atol=1e-12)
     np.testing.assert_allclose(a.embedding_, b.embedding_, atol=1e-5)
+
+
+def _random_lle_operator(n=400, k=8, seed=0):
+    """``I - W`` of LLE on random 3-D points (in random order)."""
+    from sklearn.neighbors import NearestNeighbors
+
+    from toolkit_plugins.lle import barycenter_weights
+
+    x = np.random.default_rng(seed).standard_normal((n, 3))
+    ind = NearestNeighbors(n_neighbors=k + 1).fit(x).kneighbors(x, return_distance=False)[:, 1:]
+    return reconstruction_operator(barycenter_weights(x, x[ind], 1e-3), ind)
+
+
+def test_lle_nested_dissection_order_is_a_permutation_that_reduces_fill():
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+
+    from toolkit_plugins.lle import fill_reducing_order
+
+    a = _random_lle_operator(n=1500, k=10)
+    perm = fill_reducing_order(a)
+    np.testing.assert_array_equal(np.sort(perm), np.arange(1500))
+    shifted = (a + 1e-6 * sparse.identity(1500)).tocsc()
+    natural = splu(shifted, permc_spec="NATURAL")
+    ordered = splu(shifted.tocsr()[perm][:, perm].tocsc(), permc_spec="NATURAL",
+                   diag_pivot_thresh=1e-3, options={"SymmetricMode": True})
+    assert ordered.L.nnz + ordered.U.nnz < 0.5 * (natural.L.nnz + natural.U.nnz)
+
+
+@pytest.mark.parametrize("with_metis", [True, False], ids=["metis", "colamd"])
+def test_lle_preconditioner_inverts_the_shifted_cost_matrix(monkeypatch, with_metis):
+    from scipy import sparse
+
+    from toolkit_plugins.lle import preconditioner_lu
+
+    a = _random_lle_operator()
+    n = a.shape[0]
+    if not with_metis:
+        monkeypatch.setitem(sys.modules, "pymetis", None)  # import pymetis -> ImportError
+    shift = 1e-3
+    if with_metis:
+        solve = preconditioner_lu(a, shift)
+    else:
+        with pytest.warns(RuntimeWarning, match="pymetis is not installed"):
+            solve = preconditioner_lu(a, shift)
+    s = (a + shift * sparse.identity(n)).tocsc()
+    x = np.random.default_rng(1).standard_normal((n, 3))
+    b = s.T @ (s @ x)
+    np.testing.assert_allclose(solve(b), x, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(solve(b[:, 0]), x[:, 0], rtol=1e-6, atol=1e-6)
 
 
 def test_lle_embedding_is_orthogonal_to_the_constant_vector():

@@ -89,7 +89,7 @@ def environment() -> dict:
     from importlib import metadata
 
     pk = {}
-    for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-python-headless", "pyamg",
+    for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-python-headless", "pymetis",
                  "umap-learn", "torch", "joblib"):
         try:
             pk[name] = metadata.version(name)

@@ -120,45 +120,81 @@ def _compare(y, ref, m):
             "cost": cost, "exact_cost": ref_cost, "cost_ratio": cost / ref_cost}
 
 
+def _downstream(y, db, n):
+    """What the costs use an embedding for: 5-NN viseme accuracy and 5-NN regression error
+    of the mouth height and width (px), both 5-fold by sequence, and the median step
+    between consecutive frames relative to the spread (smaller: smoother trajectories)."""
+    from sklearn.model_selection import GroupKFold, cross_val_predict, cross_val_score
+    from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
+
+    from toolkit.phones import viseme_of
+
+    os_, geo = db.os[:n], db.geometry[:n, :2].astype(np.float64)
+    vis = np.array([viseme_of(db.inventory[p]) for p in db.phone[:n]])
+    y = (y - y.mean(axis=0)) / y.std(axis=0)
+    cv = GroupKFold(5)
+    acc = cross_val_score(KNeighborsClassifier(5), y, vis, groups=os_, cv=cv).mean()
+    pred = cross_val_predict(KNeighborsRegressor(5), y, geo, groups=os_, cv=cv)
+    rmse = np.sqrt(((pred - geo) ** 2).mean(axis=0))
+    same = os_[1:] == os_[:-1]
+    step = np.linalg.norm(np.diff(y, axis=0), axis=1)[same]
+    return {"viseme_acc": float(acc), "height_rmse_px": float(rmse[0]),
+            "width_rmse_px": float(rmse[1]),
+            "step_over_spread": float(np.median(step) / np.linalg.norm(y, axis=1).mean())}
+
+
 def test_bench_lle_quality_against_sklearn_exact_dense(benchmark, bench_db):
     """Ours vs scikit-learn's LocallyLinearEmbedding(eigen_solver='dense') on 5000 images.
 
-    Two references: on our reduced input (downscaled, 50 PCA components: isolates the
-    eigensolver and the landmarks) and on the raw pixels (what the source would compute).
-    Our fit is measured with all 5000 samples as landmarks (the default at this size) and
-    with 1250 landmarks (the same 1:4 ratio the default uses at 20000 samples).
+    Two references: on the 2 x 2 box-filtered images our LLE works on (isolates the
+    candidate search and the eigensolver: should be identical) and on the raw pixels (what
+    the source would compute; the box filter changes the embedding). Our fit is measured
+    with all 5000 samples as landmarks (the default) and with 1250 landmarks. Besides the
+    geometric comparison, every embedding is scored on what the costs need from it.
     """
     from sklearn.manifold import LocallyLinearEmbedding
 
     from toolkit.database import load_database
     from toolkit_plugins.lle import LLEFeatures
+    from toolkit_plugins.pca import PCAFeatures, box_sums
 
-    images = load_database(bench_db).images[:5000]
-    rows = {}
+    db = load_database(bench_db)
+    n = 5000
+    images = db.images[:n]
+    rows, scores = {}, {}
 
     def run():
         full = LLEFeatures().fit(images)
         land = LLEFeatures(n_landmarks=1250).fit(images)
-        z = full.landmark_reduced_  # all 5000 are landmarks, in sample order
-        for label, x in (("reduced input", z),
-                         ("raw pixels", images.reshape(len(images), -1) / 255.0)):
+        scores["ours (all 5000)"] = _downstream(full.embedding_, db, n)
+        scores["ours (1250 landmarks)"] = _downstream(land.embedding_, db, n)
+        scores["pca (12 components)"] = _downstream(PCAFeatures().fit_transform(images), db, n)
+        for label, x in (("box-filtered input", box_sums(images, 2).reshape(n, -1) / 1020.0),
+                         ("raw pixels", images.reshape(n, -1) / 255.0)):
             ref = LocallyLinearEmbedding(n_neighbors=20, n_components=12, reg=1e-3,
                                          eigen_solver="dense").fit(x)
             m = _lle_cost(x, 20, 1e-3)
-            rows[f"all 5000 landmarks vs sklearn dense on {label}"] = _compare(
+            rows[f"all 5000 vs sklearn dense on {label}"] = _compare(
                 full.embedding_, ref.embedding_, m)
             rows[f"1250 landmarks vs sklearn dense on {label}"] = _compare(
                 land.embedding_, ref.embedding_, m)
+            scores[f"sklearn dense on {label}"] = _downstream(ref.embedding_, db, n)
 
     benchmark.pedantic(run, rounds=1, iterations=1)
-    benchmark.extra_info.update(rows)
+    benchmark.extra_info.update(rows=rows, scores=scores)
     print("\n[bench] LLE quality on 5000 images (cost = trace(Y^T M Y), Y orthonormal; "
           "ratio 1 = as good as exact)")
     for label, r in rows.items():
-        print(f"[bench]   {label:<52} subspace angles: max {r['max_angle_deg']:6.2f}, median "
+        print(f"[bench]   {label:<48} subspace angles: max {r['max_angle_deg']:6.2f}, median "
               f"{r['median_angle_deg']:6.2f} deg   "
               f"Procrustes {r['procrustes']:.2e}   cost ratio {r['cost_ratio']:.4f}")
-    first = rows["all 5000 landmarks vs sklearn dense on reduced input"]
+    print("[bench] what the embedding gives the costs (5-fold by sequence): viseme 5-NN "
+          "accuracy, height/width 5-NN RMSE (px), median frame step / spread")
+    for label, r in scores.items():
+        print(f"[bench]   {label:<36} viseme {r['viseme_acc']:.3f}   height "
+              f"{r['height_rmse_px']:.2f}  width {r['width_rmse_px']:.2f}   step "
+              f"{r['step_over_spread']:.3f}")
+    first = rows["all 5000 vs sklearn dense on box-filtered input"]
     assert first["max_angle_deg"] < 1.0 and first["cost_ratio"] < 1.001
 
 
@@ -196,12 +232,26 @@ def test_bench_umap_numba_cache_is_reused_between_runs(benchmark, tmp_path):
     assert second["import_s"] + second["fit_s"] < first["import_s"] + first["fit_s"]
 
 
+def _exact_knn(sums, scale, k):
+    """Brute-force k nearest neighbours (self excluded) of block-sum rows, in float64."""
+    x = sums * scale
+    sq = np.einsum("ij,ij->i", x, x)
+    out = np.empty((len(x), k), np.int64)
+    for s in range(0, len(x), 1000):
+        d = sq[s:s + 1000, None] + sq[None, :] - 2 * x[s:s + 1000] @ x.T
+        d[np.arange(len(d)), np.arange(s, s + len(d))] = np.inf
+        out[s:s + 1000] = np.argsort(d, axis=1)[:, :k]
+    return out
+
+
 def test_bench_lle_landmarks_against_the_full_solution_at_20000(benchmark, bench_db):
-    """The landmark mode (5000 of 20000) against the exact sparse solution on all 20000."""
+    """The landmark mode (5000 of 20000) against the exact sparse solution on all 20000,
+    and the exact solution's neighbours against a float64 brute-force search."""
     import h5py
     from scipy.linalg import subspace_angles
 
-    from toolkit_plugins.lle import LLEFeatures, barycenter_weights, reconstruction_operator
+    from toolkit_plugins.lle import (LLEFeatures, exact_neighbours, local_grams, query_blocks,
+                                     reconstruction_operator, weights_from_gram)
 
     with h5py.File(bench_db, "r") as f:
         images = f["images"][:20000]
@@ -210,9 +260,16 @@ def test_bench_lle_landmarks_against_the_full_solution_at_20000(benchmark, bench
     def run():
         full = LLEFeatures().fit(images)
         land = LLEFeatures(n_landmarks=5000).fit(images)
-        z = full.landmark_reduced_
-        ind = full.nn_.kneighbors(z, n_neighbors=21, return_distance=False)[:, 1:]
-        a = reconstruction_operator(barycenter_weights(z, z[ind], 1e-3), ind)
+        # the exact solution's own cost matrix, from brute-force neighbours
+        sums, scale, z = full.landmark_sums_, full.scale_, full.landmark_reduced_
+        ind = _exact_knn(sums, scale, 20)
+        ours, settled = exact_neighbours(sums, z, sums, full.nn_, 20, 61, scale,
+                                         self_index=np.arange(len(z)))
+        out.update(same_neighbours=float(np.mean(
+            (np.sort(ours, axis=1) == np.sort(ind, axis=1)).all(axis=1))),
+            certified=settled)
+        w = weights_from_gram(local_grams(sums, sums, ind, scale, query_blocks(ind)), 1e-3)
+        a = reconstruction_operator(w, ind)
         m = (a.T @ a).tocsr()
 
         def cost(y):
@@ -229,4 +286,8 @@ def test_bench_lle_landmarks_against_the_full_solution_at_20000(benchmark, bench
     print(f"\n[bench] LLE 5000 landmarks vs exact on 20000: subspace angles "
           f"{out['min_angle_deg']:.1f} .. {out['max_angle_deg']:.1f} deg, "
           f"cost ratio {out['cost_ratio']:.3g}")
+    print(f"[bench] LLE exact neighbours at 20000: {100 * out['same_neighbours']:.2f} % of "
+          f"the samples have the brute-force float64 neighbour set; "
+          f"{100 * out['certified']:.2f} % settled by the PCA bound, the rest by brute force")
     assert out["cost_ratio"] >= 1 - 1e-6  # the exact solution minimises the cost
+    assert out["same_neighbours"] > 0.999
