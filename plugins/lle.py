@@ -37,10 +37,11 @@ The constant vector is removed exactly and the rest rotated onto ``M``'s eigenve
 (Rayleigh-Ritz), instead of dropping "the first" eigenvector, which is unreliable when the
 bottom of the spectrum is nearly degenerate.
 
-``n_landmarks`` trades exactness for time: the eigenproblem is solved on a seeded random
-subset and the other samples are mapped out of sample (5000 of 20000 images: 13 s), but the
-result is *not* the exact embedding (smallest subspace angle to the full solution 26
-degrees), so it is off by default.
+``n_landmarks`` trades exactness for time and memory: the eigenproblem is solved on a
+seeded random subset and the other samples are mapped out of sample (5000 of 20000 images:
+15 s and 0.85 GB against 18 s and 1.2 GB), but the result is *not* the exact embedding
+(subspace angles to the full solution 7 to 82 degrees, LLE cost 1200 times higher), so it
+is off by default.
 
 Measured and rejected for step 3: ARPACK shift-invert (scikit-learn's
 ``eigen_solver='arpack'``) spent 280 s and 2.1 GB in the sparse LU of ``M``; the LU with
@@ -387,8 +388,8 @@ def preconditioner_lu(a, shift: float = 1e-6):
     perm = fill_reducing_order(a)
     if perm is None:
         warnings.warn("pymetis is not installed: the LLE fit uses SuperLU's COLAMD ordering, "
-                      "about 10x slower at 20000 images; install toolkit (it depends on "
-                      "pymetis) again", RuntimeWarning, stacklevel=4)
+                      "about 10x slower at 20000 images; run 'pip install pymetis' (a "
+                      "dependency of toolkit)", RuntimeWarning, stacklevel=4)
         lu = splu(shifted, permc_spec="COLAMD")
         return lambda b: lu.solve(lu.solve(np.asarray(b, np.float64), trans="T"))
     inverse = np.empty(n, np.int64)
