@@ -16,9 +16,9 @@ computes the exact LLE of the 2 x 2 box-filtered images (``downscale``; 3072 val
    (0.04 % at 20000 images) are searched by brute force.
 2. **Exact barycentric weights** from each sample's local Gram matrix in the box-filtered
    pixels, again from one product per block (scikit-learn's regularisation ``reg``).
-3. **The bottom eigenvectors** of the sparse ``M = (I - W)^T (I - W)`` by LOBPCG,
-   preconditioned with sparse LUs of ``I - W + eps I`` and of its transpose (nearly
-   ``M^-1``) in a nested-dissection order from METIS: 23 M non-zeros and 3.5 s at 20000
+3. **The bottom eigenvectors** of the sparse ``M = (I - W)^T (I - W)`` by LOBPCG with
+   the constant vector as a constraint, preconditioned with sparse LUs of ``I - W + eps I``
+   and of its transpose (nearly ``M^-1``) in a nested-dissection order from METIS: 23 M non-zeros and 3.5 s at 20000
    samples, against 76 M and 43 s with SuperLU's default COLAMD ordering.
 4. **New images** are mapped with LLE's own out-of-sample rule: their barycentric weights
    over their exact nearest training images applied to those images' coordinates. The
@@ -303,8 +303,9 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
         ``I - W`` with rows of ``W`` summing to 1 (so ``a @ 1 = 0``).
     n_components : int
     solver : {'lobpcg', 'dense'}
-        'lobpcg': LOBPCG on ``M`` preconditioned by the sparse LU of ``a + eps I`` (for
-        ``n > DENSE_BELOW``; should it break down, the dense solver up to
+        'lobpcg': LOBPCG on ``M`` in the complement of the constant vector, preconditioned
+        by the sparse LUs of ``a + eps I`` and its transpose (for ``n > DENSE_BELOW``;
+        should it break down, the dense solver up to
         ``DENSE_FALLBACK_MAX`` samples); 'dense': LAPACK on the dense ``M`` (exact, O(n^3)).
     tol, max_iter : LOBPCG's tolerance and iteration limit.
 
@@ -325,7 +326,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     vecs = None
     if solver == "lobpcg" and n > DENSE_BELOW:
         try:
-            vecs = _lobpcg(a, m, k, tol=tol, max_iter=max_iter, seed=random_state)
+            vecs = _lobpcg(a, m, n_components, tol=tol, max_iter=max_iter,
+                           seed=random_state)
         except (ValueError, np.linalg.LinAlgError) as e:
             # LOBPCG's Rayleigh-Ritz step can break down on (near-)degenerate spectra
             if n > DENSE_FALLBACK_MAX:
@@ -417,22 +419,34 @@ def preconditioner_lu(a, shift: float = 1e-6):
 
 
 def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
-    """``k`` bottom eigenvectors of ``m = a^T a`` by LOBPCG with an LU preconditioner."""
+    """``k`` bottom eigenvectors of ``m = a^T a`` orthogonal to the constant vector, by
+    LOBPCG with an LU preconditioner."""
     from scipy.sparse.linalg import LinearOperator, lobpcg
 
     n = m.shape[0]
     # a is singular (a @ 1 = 0); the small shift makes it invertible without moving the
-    # preconditioner far from m^-1 (smaller shifts, 1e-8, broke LOBPCG down here)
-    apply = preconditioner_lu(a, 1e-6)
+    # preconditioner far from m^-1 on the wanted eigenvectors
+    solve = preconditioner_lu(a, 1e-6)
+    one = np.full((n, 1), 1 / np.sqrt(n))
+
+    def apply(b):
+        # the constant vector (m's null vector) is a constraint of the search, and the
+        # preconditioner, which amplifies it by 1 / shift^2, keeps out of its direction:
+        # with the constant vector inside the block instead, LOBPCG's Gram matrices lost
+        # definiteness on some 13534-image fits (breakdown, or 90 iterations)
+        b = np.asarray(b, np.float64)
+        b = b - one @ (one.T @ b) if b.ndim == 2 else b - one[:, 0] * (one[:, 0] @ b)
+        y = solve(b)
+        return y - one @ (one.T @ y) if y.ndim == 2 else y - one[:, 0] * (one[:, 0] @ y)
+
     pre = LinearOperator((n, n), matvec=apply, matmat=apply, dtype=np.float64)
     # a few guard vectors beyond k: the last vectors of a LOBPCG block converge slowly
     # when the gap to the next eigenvalue is small, and those are then discarded
-    block = min(k + 3, n // 2)
+    block = min(k + 4, n // 2)
     x0 = np.random.default_rng(seed).standard_normal((n, block))
-    x0[:, 0] = 1.0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        vals, vecs = lobpcg(m, x0, M=pre, tol=tol, maxiter=max_iter, largest=False)
+        vals, vecs = lobpcg(m, x0, M=pre, Y=one, tol=tol, maxiter=max_iter, largest=False)
     del caught  # LOBPCG's own warning also covers the guard vectors; judge the wanted ones
     order = np.argsort(vals)[:k]
     vals, vecs = vals[order], vecs[:, order]
