@@ -39,7 +39,7 @@ bottom of the spectrum is nearly degenerate.
 
 ``n_landmarks`` trades exactness for time and memory: the eigenproblem is solved on a
 seeded random subset and the other samples are mapped out of sample (5000 of 20000 images:
-15 s and 0.85 GB against 18 s and 1.2 GB), but the result is *not* the exact embedding
+10 to 15 s and 0.85 GB against 18 s and 1.2 GB), but the result is *not* the exact embedding
 (subspace angles to the full solution 7 to 82 degrees, LLE cost 1200 times higher), so it
 is off by default.
 
