@@ -18,8 +18,9 @@ computes the exact LLE of the 2 x 2 box-filtered images (``downscale``; 3072 val
    pixels, again from one product per block (scikit-learn's regularisation ``reg``).
 3. **The bottom eigenvectors** of the sparse ``M = (I - W)^T (I - W)`` by LOBPCG with
    the constant vector as a constraint, preconditioned with sparse LUs of ``I - W + eps I``
-   and of its transpose (nearly ``M^-1``) in a nested-dissection order from METIS: 23 M non-zeros and 3.5 s at 20000
-   samples, against 76 M and 43 s with SuperLU's default COLAMD ordering.
+   and of its transpose (nearly ``M^-1``) in a nested-dissection order from METIS: 23 M
+   non-zeros and 3.5 s at 20000 samples, against 76 M and 43 s with SuperLU's default
+   COLAMD ordering.
 4. **New images** are mapped with LLE's own out-of-sample rule: their barycentric weights
    over their exact nearest training images applied to those images' coordinates. The
    fitted object therefore keeps the training images' block sums (uint16; 123 MB for
@@ -543,7 +544,8 @@ class LLEFeatures(FeatureExtractor):
             return sums * self.scale_
         out = np.empty((len(sums), len(self.pca_components_)), np.float64)
         for s in range(0, len(sums), 2048):
-            out[s:s + 2048] = (sums[s:s + 2048] * self.scale_ - self.pca_mean_) @ self.pca_components_.T
+            rows = sums[s:s + 2048] * self.scale_ - self.pca_mean_
+            out[s:s + 2048] = rows @ self.pca_components_.T
         return out
 
     def _fit(self, images):
