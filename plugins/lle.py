@@ -123,6 +123,19 @@ def _rows_f32(sums, index, scale, centre):
     return rows
 
 
+def _squared_distances(q_sums, rows, t_sums, cols, scale):
+    """Squared pixel distances (float64) between query ``rows`` and training ``cols``.
+
+    Both sides are taken relative to the queries' mean, which keeps the float32 product
+    accurate (distances of near neighbours are small against the pixel values).
+    """
+    centre = (q_sums[rows].mean(axis=0) * scale).astype(np.float32)
+    a = _rows_f32(q_sums, rows, scale, centre)
+    u = _rows_f32(t_sums, cols, scale, centre)
+    return (np.einsum("ij,ij->i", a, a)[:, None].astype(np.float64)
+            + np.einsum("ij,ij->i", u, u)[None, :] - 2.0 * (a @ u.T))
+
+
 def query_blocks(neighbour_lists, size: int = 128, *, graph: bool = True):
     """Groups of about ``size`` queries that share many candidate neighbours.
 
@@ -202,11 +215,7 @@ def exact_neighbours(q_sums, q_z, t_sums, t_index, k: int, n_candidates: int, sc
     d2 = np.empty(cand.shape, np.float64)
     for b in blocks:
         union = np.unique(cand[b])
-        centre = (q_sums[b].mean(axis=0) * scale).astype(np.float32)
-        a = _rows_f32(q_sums, b, scale, centre)
-        u = _rows_f32(t_sums, union, scale, centre)
-        full = (np.einsum("ij,ij->i", a, a)[:, None].astype(np.float64)
-                + np.einsum("ij,ij->i", u, u)[None, :] - 2.0 * (a @ u.T))
+        full = _squared_distances(q_sums, b, t_sums, union, scale)
         d2[b] = np.take_along_axis(full, np.searchsorted(union, cand[b]), axis=1)
     if self_index is not None:
         d2[cand == np.asarray(self_index)[:, None]] = np.inf
@@ -224,16 +233,12 @@ def exact_neighbours(q_sums, q_z, t_sums, t_index, k: int, n_candidates: int, sc
 
 def _brute_force(q_sums, rows, t_sums, k, scale, exclude):
     """The ``k`` nearest training rows of the queries ``rows`` against all training rows."""
-    centre = (q_sums[rows].mean(axis=0) * scale).astype(np.float32)
-    a = _rows_f32(q_sums, rows, scale, centre)
-    aa = np.einsum("ij,ij->i", a, a)[:, None].astype(np.float64)
     best_i = np.zeros((len(rows), 0), np.int64)
     best_d = np.zeros((len(rows), 0), np.float64)
     step = 4096
     for t in range(0, len(t_sums), step):
         idx = np.arange(t, min(t + step, len(t_sums)))
-        u = _rows_f32(t_sums, idx, scale, centre)
-        d = aa + np.einsum("ij,ij->i", u, u)[None, :] - 2.0 * (a @ u.T)
+        d = _squared_distances(q_sums, rows, t_sums, idx, scale)
         if exclude is not None:
             d[np.asarray(exclude)[:, None] == idx[None, :]] = np.inf
         all_i = np.concatenate([best_i, np.broadcast_to(idx, d.shape)], axis=1)
@@ -430,15 +435,16 @@ def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
     solve = preconditioner_lu(a, 1e-6)
     one = np.full((n, 1), 1 / np.sqrt(n))
 
+    def deflate(x):
+        x = np.asarray(x, np.float64)
+        return x - one @ (one.T @ x) if x.ndim == 2 else x - one[:, 0] * (one[:, 0] @ x)
+
     def apply(b):
         # the constant vector (m's null vector) is a constraint of the search, and the
         # preconditioner, which amplifies it by 1 / shift^2, keeps out of its direction:
         # with the constant vector inside the block instead, LOBPCG's Gram matrices lost
         # definiteness on some 13534-image fits (breakdown, or 90 iterations)
-        b = np.asarray(b, np.float64)
-        b = b - one @ (one.T @ b) if b.ndim == 2 else b - one[:, 0] * (one[:, 0] @ b)
-        y = solve(b)
-        return y - one @ (one.T @ y) if y.ndim == 2 else y - one[:, 0] * (one[:, 0] @ y)
+        return deflate(solve(deflate(b)))
 
     pre = LinearOperator((n, n), matvec=apply, matmat=apply, dtype=np.float64)
     # a few guard vectors beyond k: the last vectors of a LOBPCG block converge slowly
