@@ -214,7 +214,7 @@ class AutoencoderFeatures(FeatureExtractor):
         """
         torch = _import_torch()
         self._check_fitted()
-        from toolkit._io import atomic_path
+        from toolkit.files import atomic_path
 
         blob = {
             "format": WEIGHTS_FORMAT, "plugin": self.name, "version": self.version,

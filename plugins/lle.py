@@ -557,7 +557,6 @@ class LLEFeatures(FeatureExtractor):
     def _fit(self, images):
         from scipy.sparse.csgraph import connected_components
         from sklearn.neighbors import NearestNeighbors
-
         from toolkit_plugins.pca import downscale, randomized_pca
 
         if self.eigen_solver not in EIGEN_SOLVERS:

@@ -1,7 +1,7 @@
 """The ``viterbi`` selector: the exact minimum-cost path (SYSTEM.md section 3).
 
 ``E_ij = min_k (E_{i-1,k} + alpha_c CC(U_{i-1,k}, U_ij)) + alpha_t TC_ij``, with the min-plus
-step done by :meth:`toolkit.lattice.Lattice.best_transitions` (blocked, vectorised) and the
+step done by :meth:`toolkit.selection.lattice.Lattice.best_transitions` (blocked, vectorised) and the
 backpointers kept as one integer array per step.
 """
 

@@ -45,6 +45,6 @@ def small_corpus_path(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def small_corpus(small_corpus_path):
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
 
     return load_database(small_corpus_path)

@@ -5,9 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.alignment import Alignment, read_alignment, read_csv, read_htk, read_textgrid
+from toolkit.data.alignment import (
+    Alignment,
+    read_alignment,
+    read_csv,
+    read_htk,
+    read_textgrid,
+)
+from toolkit.data.phones import DEFAULT_INVENTORY, normalise_label
 from toolkit.errors import AlignmentError
-from toolkit.phones import DEFAULT_INVENTORY, normalise_label
 
 # What MFA writes for "bob may", long form (its phone tier is the second tier).
 MFA_LONG = '''File type = "ooTextFile"

@@ -14,7 +14,7 @@ TEXT = "Bob and Pam bought a mop. Papa, mama, Bob."
 @pytest.fixture(scope="module")
 def small_db(tmp_path_factory):
     """A half-minute built-in speaker with 32x32 mouths and background frames."""
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
     from toolkit.speaker import make_corpus
 
     path = tmp_path_factory.mktemp("animate") / "small.h5"
@@ -24,7 +24,7 @@ def small_db(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def result(small_db, tmp_path_factory):
-    from toolkit.animate import animate
+    from toolkit.animate.pipeline import animate
 
     out = tmp_path_factory.mktemp("video")
     return animate(TEXT, out / "demo.mp4", db=small_db, features="pca",
@@ -67,7 +67,7 @@ def lip_result(small_db, tmp_path_factory):
     natural frame steps) even on natural continuations. Lip synchronisation is what this
     test checks, so it uses a target-weighted operating point, as `toolkit train` would pick.
     """
-    from toolkit.animate import animate
+    from toolkit.animate.pipeline import animate
 
     out = tmp_path_factory.mktemp("lips") / "lips.mp4"
     return animate(TEXT, out, db=small_db, features="pca", params={"alpha_c": 0.1},
@@ -105,7 +105,12 @@ def test_blended_region_has_no_hard_edge_in_the_video(result, small_db):
     """At the rim of the mask the picture departs from the face gently, without a step."""
     import cv2
 
-    from toolkit.render import background_index, database_mask, mouth_transform, render_frames
+    from toolkit.animate.render import (
+        background_index,
+        database_mask,
+        mouth_transform,
+        render_frames,
+    )
 
     idx = np.asarray(result["indices"])
     soft_mask = database_mask(small_db)
@@ -146,8 +151,8 @@ def test_strip_is_written_with_labelled_frames(result):
 
 def test_long_text_is_spoken_in_chunks_with_progress_and_stays_in_sync(small_db, tmp_path,
                                                                       capsys):
-    from toolkit.animate import animate
-    from toolkit.tts import CHUNK_CHARS
+    from toolkit.animate.pipeline import animate
+    from toolkit.animate.tts import CHUNK_CHARS
     from toolkit.video import read_mp4
 
     text = " ".join(["Bob bought a map for mama."] * 16)
@@ -162,8 +167,8 @@ def test_long_text_is_spoken_in_chunks_with_progress_and_stays_in_sync(small_db,
 
 
 def test_no_db_uses_the_cached_builtin_speaker(small_db, tmp_path, monkeypatch):
-    import toolkit.builtin
-    from toolkit.animate import animate
+    import toolkit.speaker.builtin
+    from toolkit.animate.pipeline import animate
 
     calls = []
 
@@ -171,7 +176,7 @@ def test_no_db_uses_the_cached_builtin_speaker(small_db, tmp_path, monkeypatch):
         calls.append(a)
         return small_db
 
-    monkeypatch.setattr(toolkit.builtin, "builtin_database", fake_builtin)
+    monkeypatch.setattr(toolkit.speaker.builtin, "builtin_database", fake_builtin)
     s = animate("mama", tmp_path / "m.mp4", features="pca", progress=False)
     assert calls and s["synthetic"] and (tmp_path / "m.mp4").exists()
 
@@ -179,7 +184,7 @@ def test_no_db_uses_the_cached_builtin_speaker(small_db, tmp_path, monkeypatch):
 @pytest.mark.parametrize("text, message", [("", "nothing to say"),
                                            (" . , ", "no pronounceable words")])
 def test_bad_text_is_a_clear_error_and_writes_nothing(small_db, tmp_path, text, message):
-    from toolkit.animate import animate
+    from toolkit.animate.pipeline import animate
 
     with pytest.raises(ToolkitError, match=message):
         animate(text, tmp_path / "x.mp4", db=small_db, features="pca", progress=False)
@@ -187,7 +192,7 @@ def test_bad_text_is_a_clear_error_and_writes_nothing(small_db, tmp_path, text, 
 
 
 def test_unknown_selector_lists_the_installed_ones(small_db, tmp_path):
-    from toolkit.animate import animate
+    from toolkit.animate.pipeline import animate
 
     with pytest.raises(ToolkitError, match="viterbi"):
         animate("mama", tmp_path / "x.mp4", db=small_db, selector="nosuch", progress=False)
@@ -209,8 +214,8 @@ def test_animate_command(small_db, tmp_path, capsys):
 
 # --- cost parameters -------------------------------------------------------------------
 def test_params_from_a_costs_table_or_top_level_keys(tmp_path):
-    from toolkit.animate import load_params
-    from toolkit.costs import CostParams
+    from toolkit.animate.pipeline import load_params
+    from toolkit.selection.costs import CostParams
 
     assert load_params(None) == CostParams()
     p = tmp_path / "trained.toml"
@@ -223,7 +228,7 @@ def test_params_from_a_costs_table_or_top_level_keys(tmp_path):
 
 
 def test_bad_params_files_name_the_file_and_the_problem(tmp_path):
-    from toolkit.animate import load_params
+    from toolkit.animate.pipeline import load_params
 
     with pytest.raises(ConfigError, match="no such parameter file"):
         load_params(tmp_path / "missing.toml")

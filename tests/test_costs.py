@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from toolkit import costs
-from toolkit.costs import CostParams
 from toolkit.errors import ConfigError
+from toolkit.selection import costs
+from toolkit.selection.costs import CostParams
 
 
 # --- parameters --------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from toolkit.database import SCHEMA_VERSION, Database, load_database
+from toolkit.data.database import SCHEMA_VERSION, Database, load_database
 from toolkit.errors import DatabaseError
 from toolkit.testing import random_database
 

@@ -10,8 +10,9 @@ import warnings
 import numpy as np
 import pytest
 from sklearn.exceptions import NotFittedError
+from toolkit_plugins.pca import PCAFeatures
 
-from toolkit.database import Database
+from toolkit.data.database import Database
 from toolkit.errors import ConfigError, PluginError, ToolkitError
 from toolkit.features import (
     FeatureSpace,
@@ -21,7 +22,6 @@ from toolkit.features import (
     median_step,
 )
 from toolkit.testing import random_database
-from toolkit_plugins.pca import PCAFeatures
 
 
 def _steps(x, i, j):

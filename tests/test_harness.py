@@ -10,7 +10,12 @@ import pytest
 from toolkit.cli import main
 from toolkit.config import load_config
 from toolkit.errors import ConfigError, PluginError
-from toolkit.harness import load_results, run_compare, split_sequences, write_results
+from toolkit.evaluation.compare import (
+    load_results,
+    run_compare,
+    split_sequences,
+    write_results,
+)
 
 
 def small_cfg(db_path, **extra):

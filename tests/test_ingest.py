@@ -21,10 +21,10 @@ import pytest
 pytest.importorskip("av")
 cv2 = pytest.importorskip("cv2")
 
-from toolkit.alignment import Alignment  # noqa: E402
-from toolkit.database import Database  # noqa: E402
-from toolkit.ingest import IngestError, ingest, write_video  # noqa: E402
-from toolkit.ingest_pose import IOD_FRACTION, pose_matrix, to_image, warp_mouth  # noqa: E402
+from toolkit.data.alignment import Alignment  # noqa: E402
+from toolkit.data.database import Database  # noqa: E402
+from toolkit.ingest.pipeline import IngestError, ingest, write_video  # noqa: E402
+from toolkit.ingest.pose import IOD_FRACTION, pose_matrix, to_image, warp_mouth  # noqa: E402
 
 FPS = 25.0
 N = 40

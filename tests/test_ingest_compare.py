@@ -15,9 +15,9 @@ pytest.importorskip("av")
 
 from tests.test_ingest import face_frame_transforms, openface_csv, render_face_video  # noqa: E402
 from toolkit.config import load_config  # noqa: E402
-from toolkit.database import load_database  # noqa: E402
-from toolkit.harness import run_compare  # noqa: E402
-from toolkit.ingest import ingest, write_video  # noqa: E402
+from toolkit.data.database import load_database  # noqa: E402
+from toolkit.evaluation.compare import run_compare  # noqa: E402
+from toolkit.ingest.pipeline import ingest, write_video  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.ingest_pose import face_template, fit_poses, fit_similarity, lip_geometry, \
-    mouth_poses, pose_matrix, smooth_poses, to_image, to_normalised, usable_background, \
-    warp_mouth
+from toolkit.ingest.pose import (
+    face_template,
+    fit_poses,
+    fit_similarity,
+    lip_geometry,
+    mouth_poses,
+    pose_matrix,
+    smooth_poses,
+    to_image,
+    to_normalised,
+    usable_background,
+    warp_mouth,
+)
 
 
 def test_fit_similarity_recovers_a_known_transform_and_ignores_nan():

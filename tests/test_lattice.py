@@ -5,12 +5,12 @@ import warnings
 import numpy as np
 import pytest
 
-from toolkit import costs
-from toolkit.costs import CostParams
+from toolkit.data.phones import DEFAULT_INVENTORY as INV
 from toolkit.errors import DatabaseError
-from toolkit.lattice import Lattice, build_lattice
-from toolkit.phones import DEFAULT_INVENTORY as INV
-from toolkit.targets import Targets, targets_from_phones
+from toolkit.selection import costs
+from toolkit.selection.costs import CostParams
+from toolkit.selection.lattice import Lattice, build_lattice
+from toolkit.selection.targets import Targets, targets_from_phones
 from toolkit.testing.selectors import random_lattice, reference_concat_costs
 
 
@@ -170,7 +170,7 @@ def test_best_transitions_equal_the_dense_min_plus_product(dtype, tol):
 
 def test_pruned_blocked_transitions_equal_the_dense_product(monkeypatch):
     # bigger sets than random_lattice's, and tiny blocks, so pruning and blocking both act
-    import toolkit.lattice as lattice_mod
+    import toolkit.selection.lattice as lattice_mod
 
     X, os_, fn, ph = _arrays(seed=5, n_seq=12, frames=40)
     t = _targets(["AA"] * 4 + ["M"] * 3 + ["SIL"] * 2)
@@ -240,8 +240,9 @@ def test_float32_lattice_reports_exact_path_costs():
 
 def test_neighbour_tables_built_in_chunks_and_evicted_give_the_same_path(monkeypatch):
     # long utterances build the tables a few steps at a time and drop old ones
-    import toolkit.lattice as lattice_mod
     from toolkit_plugins.viterbi import ViterbiSelector
+
+    import toolkit.selection.lattice as lattice_mod
 
     X, os_, fn, ph = _arrays(seed=2, n_seq=8, frames=40)
     t = Targets(ph[os_ == 0], 25.0, INV)

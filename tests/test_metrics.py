@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit import metrics, stats
+from toolkit.evaluation import metrics, stats
 
 
 @pytest.fixture

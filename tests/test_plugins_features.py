@@ -11,14 +11,18 @@ import sys
 import numpy as np
 import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks as sklearn_checks
+from toolkit_plugins.autoencoder import AutoencoderFeatures
+from toolkit_plugins.lle import (
+    LLEFeatures,
+    bottom_eigenvectors,
+    reconstruction_operator,
+)
+from toolkit_plugins.pca import PCAFeatures
+from toolkit_plugins.umap_ import UMAPFeatures
 
 from toolkit.errors import MissingDependencyError, PluginError
 from toolkit.testing import parametrize_with_checks
 from toolkit.testing.features import make_check_images
-from toolkit_plugins.autoencoder import AutoencoderFeatures
-from toolkit_plugins.lle import LLEFeatures, bottom_eigenvectors, reconstruction_operator
-from toolkit_plugins.pca import PCAFeatures
-from toolkit_plugins.umap_ import UMAPFeatures
 
 # Small settings keep the conformance run to seconds; the checks clone these, parameters
 # included, so they test exactly these configurations.
@@ -116,7 +120,6 @@ def test_lle_default_equals_sklearn_dense_lle_of_the_box_filtered_images():
     box-filtered pixels, so the result is scikit-learn's exact LLE of those images."""
     from scipy.linalg import subspace_angles
     from sklearn.manifold import LocallyLinearEmbedding
-
     from toolkit_plugins.pca import box_sums
 
     images = make_check_images(400, size=32)
@@ -133,7 +136,6 @@ def test_lle_default_equals_sklearn_dense_lle_of_the_box_filtered_images():
 @pytest.mark.parametrize("n_candidates", [6, 40], ids=["few-candidates", "default-like"])
 def test_lle_exact_neighbours_equal_a_brute_force_search(n_candidates):
     from sklearn.neighbors import NearestNeighbors
-
     from toolkit_plugins.lle import exact_neighbours, query_blocks
     from toolkit_plugins.pca import box_sums
 
@@ -188,7 +190,6 @@ def test_lle_lobpcg_and_dense_solvers_agree():
 def _random_lle_operator(n=400, k=8, seed=0):
     """``I - W`` of LLE on random 3-D points (in random order)."""
     from sklearn.neighbors import NearestNeighbors
-
     from toolkit_plugins.lle import barycenter_weights
 
     x = np.random.default_rng(seed).standard_normal((n, 3))
@@ -199,7 +200,6 @@ def _random_lle_operator(n=400, k=8, seed=0):
 def test_lle_nested_dissection_order_is_a_permutation_that_reduces_fill():
     from scipy import sparse
     from scipy.sparse.linalg import splu
-
     from toolkit_plugins.lle import fill_reducing_order
 
     a = _random_lle_operator(n=1500, k=10)
@@ -215,7 +215,6 @@ def test_lle_nested_dissection_order_is_a_permutation_that_reduces_fill():
 @pytest.mark.parametrize("with_metis", [True, False], ids=["metis", "colamd"])
 def test_lle_preconditioner_inverts_the_shifted_cost_matrix(monkeypatch, with_metis):
     from scipy import sparse
-
     from toolkit_plugins.lle import preconditioner_lu
 
     a = _random_lle_operator()

@@ -5,9 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.database import Database
-from toolkit.render import (background_index, blend_mouth, feather_mask, mouth_transform,
-                            render_frames)
+from toolkit.animate.render import (
+    background_index,
+    blend_mouth,
+    feather_mask,
+    mouth_transform,
+    render_frames,
+)
+from toolkit.data.database import Database
 
 
 def _db(images, background, poses):
@@ -136,7 +141,7 @@ def test_render_rejects_indices_out_of_range():
 
 
 def test_database_mask_covers_the_moving_mouth_and_leaves_out_still_nostrils():
-    from toolkit.render import database_mask
+    from toolkit.animate.render import database_mask
 
     rng = np.random.default_rng(1)
     n, size = 40, 32
@@ -161,7 +166,7 @@ def test_database_mask_covers_the_moving_mouth_and_leaves_out_still_nostrils():
 
 
 def test_database_mask_falls_back_to_the_inscribed_ellipse_without_articulation():
-    from toolkit.render import database_mask
+    from toolkit.animate.render import database_mask
 
     n = 10
     db = _db(np.full((n, 16, 16, 3), 100, np.uint8), None, None)

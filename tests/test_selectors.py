@@ -4,6 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from toolkit_plugins.beam import BeamSelector
+from toolkit_plugins.greedy import GreedySelector
+from toolkit_plugins.viterbi import ViterbiSelector
 
 from toolkit.errors import PluginError
 from toolkit.registry import get_selector
@@ -18,9 +21,7 @@ from toolkit.testing.selectors import (
     random_lattice,
     selector_checks,
 )
-from toolkit_plugins.beam import BeamSelector
-from toolkit_plugins.greedy import GreedySelector
-from toolkit_plugins.viterbi import ViterbiSelector
+
 
 @parametrize_with_checks([ViterbiSelector(), BeamSelector(), GreedySelector()])
 def test_builtin_selectors_pass_the_conformance_checks(obj, check):
@@ -166,8 +167,8 @@ def test_synthesise_holds_out_the_target_sequence(random_db):
 def test_synthesise_with_own_frames_is_at_most_the_recording_cost(random_db):
     X = _features(random_db)
     path = synthesise(random_db, X, 1, allow_own=True)
-    from toolkit.lattice import Lattice
-    from toolkit.targets import targets_from_alignment
+    from toolkit.selection.lattice import Lattice
+    from toolkit.selection.targets import targets_from_alignment
 
     t = targets_from_alignment(random_db.alignment(1), random_db.fps, random_db.inventory,
                                n_frames=len(random_db.sequence_indices(1)))
@@ -178,7 +179,7 @@ def test_synthesise_with_own_frames_is_at_most_the_recording_cost(random_db):
 
 
 def test_synthesise_targets_selector_instance_and_errors(random_db):
-    from toolkit.targets import targets_from_phones
+    from toolkit.selection.targets import targets_from_phones
 
     X = _features(random_db)
     t = targets_from_phones(["SIL", "M", "AA", "SIL"], [0.1, 0.1, 0.2, 0.1], random_db.fps,

@@ -7,9 +7,15 @@ import numpy as np
 import pytest
 
 from toolkit.cli import main
-from toolkit.database import load_database
+from toolkit.data.database import load_database
 from toolkit.errors import ConfigError, DatabaseError
-from toolkit.sheet import DEFAULT_PHONES, LABEL_HEIGHT, MIN_TILE, ROW_LABEL_WIDTH, contact_sheet
+from toolkit.report.sheet import (
+    DEFAULT_PHONES,
+    LABEL_HEIGHT,
+    MIN_TILE,
+    ROW_LABEL_WIDTH,
+    contact_sheet,
+)
 from toolkit.speaker import make_corpus
 
 
@@ -44,7 +50,7 @@ def test_sheet_tiles_are_the_database_samples(small_corpus, tmp_path):
 
 
 def test_default_phones_are_a_spread_of_visemes(small_corpus, tmp_path):
-    from toolkit.phones import viseme_of
+    from toolkit.data.phones import viseme_of
 
     assert {viseme_of(p) for p in DEFAULT_PHONES} >= {
         "silence", "bilabial", "labiodental", "dental", "alveolar", "postalveolar", "open",

@@ -7,12 +7,19 @@ import hashlib
 import numpy as np
 import pytest
 
-from toolkit.alignment import Alignment
-from toolkit.database import load_database
+from toolkit.data.alignment import Alignment
+from toolkit.data.database import load_database
+from toolkit.data.phones import ARPABET, DEFAULT_INVENTORY
 from toolkit.errors import ConfigError, ToolkitError
-from toolkit.phones import ARPABET, DEFAULT_INVENTORY
-from toolkit.speaker import (ARTICULATION_NAMES, NEUTRAL, make_corpus, phone_targets,
-                             pose_matrix, render_mouth, trajectory)
+from toolkit.speaker import (
+    ARTICULATION_NAMES,
+    NEUTRAL,
+    make_corpus,
+    phone_targets,
+    pose_matrix,
+    render_mouth,
+    trajectory,
+)
 from toolkit.speaker import text as text_mod
 from toolkit.speaker.durations import LEADING_SILENCE, TRAILING_SILENCE, time_sentence
 from toolkit.speaker.render import render_clean

@@ -3,10 +3,14 @@
 import numpy as np
 import pytest
 
-from toolkit.alignment import Alignment
+from toolkit.data.alignment import Alignment
+from toolkit.data.phones import DEFAULT_INVENTORY as INV
 from toolkit.errors import AlignmentError
-from toolkit.phones import DEFAULT_INVENTORY as INV
-from toolkit.targets import Targets, targets_from_alignment, targets_from_phones
+from toolkit.selection.targets import (
+    Targets,
+    targets_from_alignment,
+    targets_from_phones,
+)
 
 
 def test_alignment_is_sampled_by_frame_centres():

@@ -10,7 +10,12 @@ import pytest
 from toolkit.cli import main
 from toolkit.config import load_config
 from toolkit.errors import ConfigError
-from toolkit.train import operating_point, pareto_front, run_train, trained_toml
+from toolkit.evaluation.train import (
+    operating_point,
+    pareto_front,
+    run_train,
+    trained_toml,
+)
 
 
 def test_pareto_front_keeps_exactly_the_non_dominated_points():
@@ -62,7 +67,7 @@ def test_train_end_to_end_and_trained_params_are_accepted_by_compare(tmp_path, s
 
 def test_an_interrupted_training_resumes_without_reevaluating(tmp_path, small_corpus_path,
                                                                monkeypatch):
-    from toolkit import harness
+    from toolkit.evaluation import compare as harness
 
     out = tmp_path / "train"
     cfg = tiny_cfg(small_corpus_path, refine_evals=0)
@@ -78,8 +83,8 @@ def test_an_interrupted_training_resumes_without_reevaluating(tmp_path, small_co
     monkeypatch.setattr(harness, "_select_one", counting)
     run_train(cfg, "pca", "greedy", out, log=lambda *a: None)
     # only the held-out test comparison is recomputed (trained + default per test sequence)
-    from toolkit.database import load_database
-    from toolkit.harness import split_sequences
+    from toolkit.data.database import load_database
+    from toolkit.evaluation.compare import split_sequences
 
     n_test = len(split_sequences(load_database(small_corpus_path), 0.25, 0))
     assert len(calls) == 2 * n_test

@@ -8,9 +8,9 @@ import wave
 import numpy as np
 import pytest
 
+from toolkit.animate.tts import ESPEAK_TO_ARPABET, _chunks, _map_events, synthesize
+from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import ToolkitError
-from toolkit.phones import DEFAULT_INVENTORY
-from toolkit.tts import ESPEAK_TO_ARPABET, _chunks, _map_events, synthesize
 
 
 def test_durations_add_up_exactly_to_the_audio_length():
@@ -41,7 +41,7 @@ def test_phones_belong_to_the_inventory_and_follow_the_dictionary():
 
 
 def test_alignment_round_trips_through_csv(tmp_path):
-    from toolkit.alignment import read_csv
+    from toolkit.data.alignment import read_csv
 
     r = synthesize("Mama bought a map")
     al = r.alignment()

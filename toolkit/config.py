@@ -5,7 +5,7 @@ repository is the same thing written out for people to copy (a test keeps the tw
 A user's file, and command-line overrides on top of it, may only use keys that exist here;
 anything else is a :class:`~toolkit.errors.ConfigError` that lists the valid keys.
 Plugin parameters (``[features.params.lle]``) and cost parameters (``[costs]``) are checked
-by the plugin and by :class:`toolkit.costs.CostParams` when they are used.
+by the plugin and by :class:`toolkit.selection.costs.CostParams` when they are used.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ DEFAULTS: dict = {
         "names": ["viterbi", "beam", "greedy"],
         "params": {},
     },
-    # unit-selection cost parameters (SYSTEM.md section 3), see toolkit.costs.CostParams
+    # unit-selection cost parameters (SYSTEM.md section 3), see toolkit.selection.costs.CostParams
     "costs": {
         "alpha_t": 1.0,
         "alpha_c": 1.0,

@@ -18,8 +18,8 @@ from fractions import Fraction
 
 import numpy as np
 
-from toolkit._io import atomic_path
 from toolkit.errors import ToolkitError
+from toolkit.files import atomic_path
 
 #: Sample rate of the AAC track.
 AUDIO_RATE = 48000

@@ -22,10 +22,10 @@ TEXT = ("We are working on facial animation. The talking head speaks any sentenc
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    from toolkit.database import load_database
+    from toolkit.animate.tts import synthesize
+    from toolkit.data.database import load_database
     from toolkit.features import fit_feature_space
-    from toolkit.targets import targets_from_phones
-    from toolkit.tts import synthesize
+    from toolkit.selection.targets import targets_from_phones
 
     path = os.environ.get("TOOLKIT_BENCH_DB") or ("/tmp/bi.h5" if Path("/tmp/bi.h5").exists()
                                                   else None)
@@ -47,7 +47,7 @@ def test_bench_selection_and_rendering_single_core(benchmark, setup):
     import cv2
     from threadpoolctl import threadpool_limits
 
-    from toolkit.render import iter_frames
+    from toolkit.animate.render import iter_frames
     from toolkit.selection import synthesise
 
     db, features, targets, seconds = setup

@@ -127,7 +127,7 @@ def _downstream(y, db, n):
     from sklearn.model_selection import GroupKFold, cross_val_predict, cross_val_score
     from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
 
-    from toolkit.phones import viseme_of
+    from toolkit.data.phones import viseme_of
 
     os_, geo = db.os[:n], db.geometry[:n, :2].astype(np.float64)
     vis = np.array([viseme_of(db.inventory[p]) for p in db.phone[:n]])
@@ -153,10 +153,10 @@ def test_bench_lle_quality_against_sklearn_exact_dense(benchmark, bench_db):
     geometric comparison, every embedding is scored on what the costs need from it.
     """
     from sklearn.manifold import LocallyLinearEmbedding
-
-    from toolkit.database import load_database
     from toolkit_plugins.lle import LLEFeatures
     from toolkit_plugins.pca import PCAFeatures, box_sums
+
+    from toolkit.data.database import load_database
 
     db = load_database(bench_db)
     n = 5000
@@ -249,9 +249,14 @@ def test_bench_lle_landmarks_against_the_full_solution_at_20000(benchmark, bench
     and the exact solution's neighbours against a float64 brute-force search."""
     import h5py
     from scipy.linalg import subspace_angles
-
-    from toolkit_plugins.lle import (LLEFeatures, exact_neighbours, local_grams, query_blocks,
-                                     reconstruction_operator, weights_from_gram)
+    from toolkit_plugins.lle import (
+        LLEFeatures,
+        exact_neighbours,
+        local_grams,
+        query_blocks,
+        reconstruction_operator,
+        weights_from_gram,
+    )
 
     with h5py.File(bench_db, "r") as f:
         images = f["images"][:20000]

@@ -21,8 +21,8 @@ def video(tmp_path_factory):
     import cv2
     from skimage import data
 
-    from toolkit.alignment import Alignment
-    from toolkit.ingest import write_video
+    from toolkit.data.alignment import Alignment
+    from toolkit.ingest.pipeline import write_video
 
     d = tmp_path_factory.mktemp("bench_ingest")
     img = data.astronaut()
@@ -48,7 +48,7 @@ def video(tmp_path_factory):
 
 
 def _run(d, landmarks):
-    from toolkit.ingest import ingest
+    from toolkit.ingest.pipeline import ingest
 
     out = d / "bench.h5"
     out.unlink(missing_ok=True)

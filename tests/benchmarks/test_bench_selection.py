@@ -24,9 +24,9 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from toolkit.costs import CostParams
-from toolkit.lattice import build_lattice
-from toolkit.targets import Targets, targets_from_alignment
+from toolkit.selection.costs import CostParams
+from toolkit.selection.lattice import build_lattice
+from toolkit.selection.targets import Targets, targets_from_alignment
 
 pytest.importorskip("pytest_benchmark")
 
@@ -54,7 +54,7 @@ def _held_out_targets(os_, fn, ph, inv, alignments=None):
 
 @pytest.fixture(scope="module")
 def case():
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
     from toolkit.features import fit_feature_space
 
     path = os.environ.get("TOOLKIT_BENCH_DB", "/tmp/bi20k.h5")

@@ -2,18 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
-DEFAULT_CACHE = Path(os.environ.get("TOOLKIT_CACHE", Path.home() / ".cache" / "toolkit"))
-
-
-def cache_dir() -> Path:
-    """Where the built-in speaker and fitted feature spaces are cached (``$TOOLKIT_CACHE``)."""
-    d = Path(os.environ.get("TOOLKIT_CACHE", DEFAULT_CACHE))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
 
 def add_group(sub, name: str, help: str):
     """A noun with verbs (``toolkit corpus make``); bare ``toolkit corpus`` prints its help."""

@@ -31,7 +31,7 @@ def register(sub):
 def run(args):
     import json
 
-    from toolkit.animate import animate
+    from toolkit.animate.pipeline import animate
 
     s = animate(args.text, args.out, db=args.db, features=args.features,
                 selector=args.selector, params=args.params, strip=args.strip,

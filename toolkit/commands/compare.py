@@ -41,7 +41,7 @@ def overrides_from_args(args) -> dict:
 
 def load_params_file(path) -> dict:
     """The cost parameters of a trained.toml as a config ``[costs]`` table."""
-    from toolkit.animate import load_params
+    from toolkit.animate.pipeline import load_params
 
     costs = load_params(path).to_dict()
     if costs["max_candidates"] is None:
@@ -54,8 +54,8 @@ def run(args):
     from pathlib import Path
 
     from toolkit.config import load_config
-    from toolkit.harness import run_compare, write_results
-    from toolkit.report import render_report, terminal_table
+    from toolkit.evaluation.compare import run_compare, write_results
+    from toolkit.report.compare import render_report, terminal_table
 
     ov = overrides_from_args(args)
     if args.params:

@@ -53,7 +53,7 @@ def run_make(args):
 def run_info(args):
     import json
 
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
 
     db = load_database(args.db)
     s = db.summary(few=args.few)
@@ -84,8 +84,8 @@ def run_info(args):
 
 
 def run_show(args):
-    from toolkit.database import load_database
-    from toolkit.sheet import contact_sheet
+    from toolkit.data.database import load_database
+    from toolkit.report.sheet import contact_sheet
 
     db = load_database(args.db)
     phones = [p.strip().upper() for p in args.phones.split(",")] if args.phones else None

@@ -49,8 +49,8 @@ def register(sub):
 def _setup(args):
     """Database, feature names, held-out sequences and per-plugin parameters."""
     from toolkit.config import load_config
-    from toolkit.database import load_database
-    from toolkit.harness import split_sequences
+    from toolkit.data.database import load_database
+    from toolkit.evaluation.compare import split_sequences
     from toolkit.registry import parse_names
 
     db = load_database(args.db)
@@ -103,12 +103,11 @@ def run_fit(args):
 
 
 def run_plot(args):
+    import matplotlib
     import numpy as np
 
-    from toolkit._io import atomic_path
-    from toolkit.phones import VISEMES, viseme_of
-
-    import matplotlib
+    from toolkit.data.phones import VISEMES, viseme_of
+    from toolkit.files import atomic_path
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

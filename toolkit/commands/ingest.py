@@ -44,9 +44,9 @@ def register(sub):
 def run(args):
     import json
 
-    from toolkit.ingest import ingest
-    from toolkit.ingest_landmarks import MIN_CONFIDENCE
-    from toolkit.ingest_pose import IOD_FRACTION
+    from toolkit.ingest.landmarks import MIN_CONFIDENCE
+    from toolkit.ingest.pipeline import ingest
+    from toolkit.ingest.pose import IOD_FRACTION
 
     s = ingest(args.video, args.alignment, args.db, landmarks=args.landmarks,
                append=args.append, size=args.size, tier=args.tier,

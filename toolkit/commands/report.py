@@ -15,14 +15,14 @@ def register(sub):
 def run(args):
     from pathlib import Path
 
-    from toolkit.harness import load_results
+    from toolkit.evaluation.compare import load_results
 
     res = load_results(args.results)
     out = Path(args.out) if args.out else Path(args.results).parent
     if res.get("kind") == "train":
-        from toolkit.train_report import render_train_report as render
+        from toolkit.report.train import render_train_report as render
     else:
-        from toolkit.report import render_report as render
+        from toolkit.report.compare import render_report as render
     paths = render(res, out)
     print(f"wrote {paths['html']} and {paths['md']}")
     return 0

@@ -27,8 +27,8 @@ def load_cost_params(path, max_candidates=None):
     """CostParams from a TOML file (top level or ``[costs]``), plus a --max-candidates override."""
     import tomllib
 
-    from toolkit.costs import CostParams
     from toolkit.errors import ConfigError
+    from toolkit.selection.costs import CostParams
 
     d = {}
     if path:
@@ -92,7 +92,7 @@ def format_path(db, path, phones_per_run: int = 8) -> str:
 
 
 def run(args):
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
     from toolkit.selection import synthesise

@@ -24,12 +24,12 @@ def register(sub):
 def run(args):
     from pathlib import Path
 
-    from toolkit._io import write_text_atomic
     from toolkit.commands.compare import overrides_from_args
     from toolkit.config import load_config
-    from toolkit.harness import write_results
-    from toolkit.train import run_train, trained_toml
-    from toolkit.train_report import render_train_report
+    from toolkit.evaluation.compare import write_results
+    from toolkit.evaluation.train import run_train, trained_toml
+    from toolkit.files import write_text_atomic
+    from toolkit.report.train import render_train_report
 
     ov = overrides_from_args(args)
     ov.pop("features", None)

@@ -19,8 +19,8 @@ def register(sub):
 
 
 def run(args):
-    from toolkit._io import write_text_atomic
-    from toolkit.tts import synthesize, write_wav
+    from toolkit.animate.tts import synthesize, write_wav
+    from toolkit.files import write_text_atomic
 
     r = synthesize(args.text, voice=args.voice, rate=args.rate)
     al = r.alignment()

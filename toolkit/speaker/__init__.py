@@ -8,7 +8,12 @@ real recordings (:mod:`.render`), and a full-face background sequence
 (:mod:`.background`). ``render_mouth`` renders mouths of any articulation.
 """
 
-from toolkit.speaker.articulation import ARTICULATION_NAMES, NEUTRAL, phone_targets, trajectory
+from toolkit.speaker.articulation import (
+           ARTICULATION_NAMES,
+           NEUTRAL,
+           phone_targets,
+           trajectory,
+)
 from toolkit.speaker.background import render_background
 from toolkit.speaker.corpus import make_corpus
 from toolkit.speaker.render import mouth_shape, pose_matrix, render_mouth

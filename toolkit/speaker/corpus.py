@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import ConfigError
-from toolkit.phones import DEFAULT_INVENTORY
 from toolkit.speaker import articulation as art
 from toolkit.speaker.durations import pad_to, time_sentence
 from toolkit.speaker.render import DEFAULT_SUPERSAMPLE, draw_jitter, render_clean
@@ -123,12 +123,12 @@ def make_corpus(out, minutes: float = 10.0, fps: float = 25.0, size: int = 64, s
 
     Returns
     -------
-    toolkit.database.Database
+    toolkit.data.database.Database
         With images, labels, geometry, the true articulation, phone alignments, sentences,
         the background sequence and provenance (``synthetic: True``).
     """
     from toolkit import __version__
-    from toolkit.database import Database
+    from toolkit.data.database import Database
     from toolkit.progress import progress as bar
     from toolkit.speaker.background import render_background
 

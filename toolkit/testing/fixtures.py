@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit.database import Database
-from toolkit.phones import DEFAULT_INVENTORY
+from toolkit.data.database import Database
+from toolkit.data.phones import DEFAULT_INVENTORY
 
 
 def random_database(n_sequences: int = 4, frames: int = 40, size: int = 16, fps: float = 25.0,

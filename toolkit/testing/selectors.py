@@ -47,9 +47,9 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
     Lattice
         With at most a few thousand paths, so that enumeration is instant.
     """
-    from toolkit.costs import CostParams
-    from toolkit.lattice import build_lattice
-    from toolkit.targets import Targets
+    from toolkit.selection.costs import CostParams
+    from toolkit.selection.lattice import build_lattice
+    from toolkit.selection.targets import Targets
 
     rng = np.random.default_rng(rng)
     n_steps = int(rng.integers(1, 6)) if n_steps is None else n_steps
@@ -106,10 +106,10 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
 def reference_concat_costs(lattice, i) -> np.ndarray:
     """``alpha_c * (g + f)`` between all candidates of steps ``i-1`` and ``i``, float64.
 
-    Straight from :func:`toolkit.costs.g_cost` and :func:`toolkit.costs.f_cost` on every
+    Straight from :func:`toolkit.selection.costs.g_cost` and :func:`toolkit.selection.costs.f_cost` on every
     pair, independent of the lattice's fast paths: the reference they are checked against.
     """
-    from toolkit.costs import f_cost, g_cost
+    from toolkit.selection.costs import f_cost, g_cost
 
     a = lattice.candidates(i - 1)[:, None]
     b = lattice.candidates(i)[None, :]
@@ -123,7 +123,7 @@ def brute_force_path(lattice):
     """The minimum-cost path by enumerating every path (small lattices only).
 
     Concatenation costs come from :func:`reference_concat_costs` (the definitions in
-    :mod:`toolkit.costs` applied pair by pair), not from the lattice's vectorised methods,
+    :mod:`toolkit.selection.costs` applied pair by pair), not from the lattice's vectorised methods,
     so a selector using those is checked against an independent computation. Ties go to the
     lexicographically smallest positions.
 

@@ -2,10 +2,10 @@
 
 For each combination the test sequence is synthesised from its own phone alignment alone,
 with its own frames excluded from the candidates and the features fitted without any test
-sequence, then scored against the recording (:mod:`toolkit.metrics`). Results are summarised
-with bootstrap confidence intervals and paired tests (:mod:`toolkit.stats`) into one
+sequence, then scored against the recording (:mod:`toolkit.evaluation.metrics`). Results are summarised
+with bootstrap confidence intervals and paired tests (:mod:`toolkit.evaluation.stats`) into one
 versioned results dictionary, written as ``results.json`` and ``results.csv``; the reports
-are rendered from that file alone (:mod:`toolkit.report`).
+are rendered from that file alone (:mod:`toolkit.report.compare`).
 
 A combination that fails (a plugin raises, memory runs out) is recorded with its error and
 the others go on.
@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from toolkit import __version__
-from toolkit._io import write_text_atomic
+from toolkit.data.phones import viseme_of
 from toolkit.errors import ConfigError
-from toolkit.metrics import METRICS, sequence_metrics
-from toolkit.phones import viseme_of
-from toolkit.stats import bootstrap_ci, pairwise_tests
+from toolkit.evaluation.metrics import METRICS, sequence_metrics
+from toolkit.evaluation.stats import bootstrap_ci, pairwise_tests
+from toolkit.files import write_text_atomic
 
 RESULTS_SCHEMA = "toolkit.results"
 RESULTS_VERSION = 1
@@ -41,8 +41,8 @@ RESULTS_VERSION = 1
 # --------------------------------------------------------------------------------------
 def open_database(cfg: dict):
     """The database named in ``cfg['corpus']['db']``, or the cached built-in speaker."""
-    from toolkit.builtin import builtin_database
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
+    from toolkit.speaker.builtin import builtin_database
 
     c = cfg["corpus"]
     if c["db"]:
@@ -66,7 +66,7 @@ def split_sequences(db, fraction: float = 0.1, seed: int = 0, names=()) -> list[
 
 def cost_params(cfg_costs: dict, overrides: dict | None = None):
     """CostParams from a config's ``[costs]`` table (``max_candidates = 0`` means no cap)."""
-    from toolkit.costs import CostParams
+    from toolkit.selection.costs import CostParams
 
     d = dict(cfg_costs)
     if overrides:

@@ -1,10 +1,10 @@
 """Text to talking-head video: the synthesis pipeline of SYSTEM.md section 2, end to end.
 
-    text -> TTS (audio + phones with durations)            toolkit.tts
-         -> targets, one phone per video frame             toolkit.targets
+    text -> TTS (audio + phones with durations)            toolkit.animate.tts
+         -> targets, one phone per video frame             toolkit.selection.targets
          -> feature space of the WHOLE database            toolkit.features
          -> lattice, costs and selection                   toolkit.selection
-         -> rendering into the background sequence         toolkit.render
+         -> rendering into the background sequence         toolkit.animate.render
          -> MP4 with the speech muxed in                   toolkit.video
          -> (optional) a PNG strip of labelled frames
 
@@ -25,13 +25,13 @@ STRIP_FRAMES = 12
 
 
 def load_params(params):
-    """Cost parameters from None, a :class:`~toolkit.costs.CostParams`, a dict or a TOML file.
+    """Cost parameters from None, a :class:`~toolkit.selection.costs.CostParams`, a dict or a TOML file.
 
     A TOML file may hold the parameters at its top level or in a ``[costs]`` table (what
     ``toolkit train`` writes); keys that are not cost parameters are ignored only outside
     that table.
     """
-    from toolkit.costs import CostParams
+    from toolkit.selection.costs import CostParams
 
     if params is None:
         return CostParams()
@@ -66,10 +66,10 @@ def load_params(params):
 
 
 def _open_db(db):
-    from toolkit.database import Database, load_database
+    from toolkit.data.database import Database, load_database
 
     if db is None:
-        from toolkit.builtin import builtin_database
+        from toolkit.speaker.builtin import builtin_database
 
         return builtin_database()
     if isinstance(db, Database):
@@ -121,7 +121,7 @@ def write_strip(path, frames, labels, indices, db, scale: int | None = None,
     """
     import cv2
 
-    from toolkit._io import write_bytes_atomic
+    from toolkit.files import write_bytes_atomic
 
     if not isinstance(frames, dict):
         frames = {k: frames[k] for k in strip_frame_numbers(len(frames))}
@@ -187,12 +187,12 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
         ``params``, ``video_codec``, ``seconds`` (time per stage) and
         ``realtime_factor`` (video seconds per second of selection plus rendering).
     """
+    from toolkit.animate.render import iter_frames
+    from toolkit.animate.tts import synthesize
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
-    from toolkit.render import iter_frames
     from toolkit.selection import synthesise
-    from toolkit.targets import targets_from_phones
-    from toolkit.tts import synthesize
+    from toolkit.selection.targets import targets_from_phones
     from toolkit.video import write_mp4
 
     seconds = {}

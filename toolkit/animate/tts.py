@@ -67,8 +67,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolkit.data.phones import DEFAULT_INVENTORY, SHORT_PAUSE, SILENCE
 from toolkit.errors import ToolkitError
-from toolkit.phones import DEFAULT_INVENTORY, SHORT_PAUSE, SILENCE
 
 # --- the mapping table (documented in the module docstring) --------------------------
 _ONE = {
@@ -238,8 +238,8 @@ class TTSResult:
         return len(self.audio) / self.sample_rate
 
     def alignment(self):
-        """The phones as a :class:`toolkit.alignment.Alignment`."""
-        from toolkit.alignment import Alignment
+        """The phones as a :class:`toolkit.data.alignment.Alignment`."""
+        from toolkit.data.alignment import Alignment
 
         return Alignment(self.starts, self.starts + self.durations, self.phones,
                          source=f"tts: {self.text[:40]!r}")
@@ -266,7 +266,7 @@ def _map_events(events, n_samples, text, inventory, voice: str = "en-us"):
             raise ToolkitError(
                 f"espeak-ng phoneme {bare!r} (voice {voice!r}, in "
                 f"{_context(text, max(pos - 1, 0))!r}) has no mapping to the phone inventory; "
-                "the table toolkit.tts.ESPEAK_TO_ARPABET covers the en-us and en voices: "
+                "the table toolkit.animate.tts.ESPEAK_TO_ARPABET covers the en-us and en voices: "
                 "add the phoneme there or rephrase the text"
             )
         parts = ESPEAK_TO_ARPABET[bare]
@@ -408,7 +408,7 @@ def write_wav(path, audio: np.ndarray, sample_rate: int) -> None:
     """Write mono ``audio`` (int16, or float in [-1, 1]) as a 16-bit WAV file, atomically."""
     import wave
 
-    from toolkit._io import atomic_path
+    from toolkit.files import atomic_path
 
     a = np.asarray(audio)
     if a.dtype.kind == "f":

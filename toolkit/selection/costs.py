@@ -375,7 +375,7 @@ def phone_distance_matrix(features, phone, n_phones: int, inventory=None) -> np.
     Notes
     -----
     A phone without samples takes as its mean the average of the means of the sampled
-    phones of its viseme class (:data:`toolkit.phones.VISEMES`), so that it still has a
+    phones of its viseme class (:data:`toolkit.data.phones.VISEMES`), so that it still has a
     meaningful nearest phone; when its class has no sampled phone (or no ``inventory`` is
     given), its row and column hold the largest distance of the matrix (0 on the diagonal).
     """
@@ -393,7 +393,7 @@ def phone_distance_matrix(features, phone, n_phones: int, inventory=None) -> np.
     means[have] = sums[have] / counts[have, None]
     known = have.copy()
     if inventory is not None and not have.all():
-        from toolkit.phones import viseme_of
+        from toolkit.data.phones import viseme_of
 
         vis = [viseme_of(p) for p in inventory][:n_phones]
         for a in np.flatnonzero(~have):
@@ -425,7 +425,7 @@ def nearest_phone(M, phone: int, available, inventory=None) -> int:
     if avail.size == 0:
         raise ValueError("no phone has samples")
     if inventory is not None:
-        from toolkit.phones import viseme_of
+        from toolkit.data.phones import viseme_of
 
         v = viseme_of(inventory[phone])
         other = np.array([viseme_of(inventory[b]) != v for b in avail])

@@ -30,7 +30,7 @@ Three sources give the same :class:`FacePoints` (one row per video frame):
   An empty or NaN coordinate marks the frame as failed. Pixel coordinates, x to the right,
   y down, origin at the top-left pixel's centre. Without lip points the mouth centre is
   taken 0.95 inter-ocular distances below the eye midpoint and the geometry is measured
-  from the images (:func:`toolkit.ingest_pose.image_geometry`).
+  from the images (:func:`toolkit.ingest.pose.image_geometry`).
 * The **built-in detector** (:class:`FaceTracker`): scikit-image's LBP frontal-face cascade
   (OpenCV 5 no longer ships the Haar cascades or ``cv2.CascadeClassifier``) finds the face in
   the first frame where there is one; the eyes are the best level pair of dark blobs with
@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import ToolkitError
-from toolkit.ingest_pose import DEFAULT_MOUTH_DROP
+from toolkit.ingest.pose import DEFAULT_MOUTH_DROP
 
 #: Default confidence below which a landmark frame counts as failed (OpenFace reports
 #: about 0.98 while it tracks well and drops below 0.8 when it loses the face).
@@ -159,7 +159,7 @@ def read_landmarks(path, min_confidence: float = MIN_CONFIDENCE) -> FacePoints:
             f"{path}: not a landmarks file this toolkit reads: the header has neither OpenFace's "
             "x_0..x_67, y_0..y_67 columns nor the named-point columns left_eye_x, left_eye_y, "
             f"right_eye_x, right_eye_y (found {', '.join(header[:8])}...); see "
-            "toolkit.ingest_landmarks for both formats"
+            "toolkit.ingest.landmarks for both formats"
         )
     fp.path = str(path)
     _check_eye_order(fp, path)
@@ -197,7 +197,7 @@ _FORMAT_HINT = {
     "OpenFace": "write it with OpenFace 2.0 FeatureExtraction -2Dfp (it needs frame, "
                 "confidence, success, x_0..x_67 and y_0..y_67)",
     "named-points": "it needs left_eye_x, left_eye_y, right_eye_x, right_eye_y (see "
-                    "toolkit.ingest_landmarks for the optional columns)",
+                    "toolkit.ingest.landmarks for the optional columns)",
 }
 
 

@@ -13,7 +13,7 @@ import io
 import json
 from pathlib import Path
 
-from toolkit._io import write_bytes_atomic, write_text_atomic
+from toolkit.files import write_bytes_atomic, write_text_atomic
 
 RANKED = ["pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
           "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",

@@ -48,10 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit._io import atomic_path
-from toolkit.alignment import Alignment
+from toolkit.data.alignment import Alignment
+from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import DatabaseError
-from toolkit.phones import DEFAULT_INVENTORY
+from toolkit.files import atomic_path
 
 SCHEMA = "toolkit.mouthdb"
 SCHEMA_VERSION = 1

@@ -1,14 +1,9 @@
-"""Feature spaces: the extractor contract, and fitted spaces scaled to natural frame steps.
+"""Fitted feature spaces: a plugin's coordinates plus mouth geometry, scaled to natural steps.
 
-Two things live here:
-
-* :class:`FeatureExtractor`, the base class of feature-space plugins (scikit-learn
-  transformer conventions, see DESIGN.md "Contracts"). Plugins need not inherit from it,
-  but it gives them parameter handling, image validation and chunked transforms for free.
-* :func:`fit_feature_space`, which fits a plugin on the training sequences of a database,
-  transforms every sample (held-out test sequences out of sample), joins the mouth geometry
-  and scales the result so that the median distance between consecutive recorded frames is
-  1 (SYSTEM.md section 3). The result, a :class:`FeatureSpace`, is cached on disk.
+:func:`fit_feature_space` fits a plugin on the training sequences of a database, transforms
+every sample (held-out test sequences out of sample), joins the mouth geometry and scales
+the result so that the median distance between consecutive recorded frames is 1 (SYSTEM.md
+section 3). The result, a :class:`FeatureSpace`, is cached on disk.
 
 The join of extractor output and geometry (a decision SYSTEM.md leaves open): the extractor
 block and the geometry block are *each* scaled to a median consecutive step of 1, then
@@ -16,13 +11,12 @@ concatenated, and the whole vector is rescaled to a median step of 1. So neither
 swamp the other whatever its units (LLE coordinates are ~1e-2, PCA coordinates are in pixel
 units, geometry is in pixels), and the distances the costs add up stay in natural frame
 steps.
-
-Importing this module imports numpy and scikit-learn's base classes only.
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import pickle
 import time
@@ -31,171 +25,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from sklearn.base import BaseEstimator, TransformerMixin
-from sklearn.exceptions import NotFittedError
 
-from toolkit.errors import ToolkitError
+from toolkit.cache import cache_dir
+from toolkit.errors import ConfigError, ToolkitError
+from toolkit.files import atomic_path
+from toolkit.progress import progress as bar
+from toolkit.registry import get_feature_extractor
 
-__all__ = [
-    "FeatureExtractor",
-    "FeatureSpace",
-    "NotFittedError",
-    "check_images",
-    "consecutive_pairs",
-    "fit_feature_space",
-    "median_step",
-    "CACHE_FORMAT",
-]
+__all__ = ["FeatureSpace", "consecutive_pairs", "fit_feature_space", "median_step",
+           "CACHE_FORMAT"]
 
 #: Bumped whenever the cached file layout or the scaling rule changes (part of the key).
 CACHE_FORMAT = 1
-
-
-def check_images(images, *, what: str = "images") -> np.ndarray:
-    """Check that ``images`` is a uint8 array of shape (n_samples, h, w, 3) and return it.
-
-    Parameters
-    ----------
-    images : array-like of shape (n_samples, height, width, 3), uint8
-
-    Returns
-    -------
-    images : ndarray of shape (n_samples, height, width, 3), uint8
-
-    Raises
-    ------
-    ValueError
-        naming the shape or dtype that was given and what is expected.
-    """
-    arr = np.asarray(images)
-    if arr.ndim != 4 or arr.shape[-1] != 3:
-        raise ValueError(
-            f"{what} must be an array of shape (n_samples, height, width, 3) (RGB), got shape "
-            f"{arr.shape}; a single image needs a leading axis: images[None]"
-        )
-    if arr.dtype != np.uint8:
-        raise ValueError(
-            f"{what} must be uint8 (0..255), got dtype {arr.dtype}; convert with "
-            "np.clip(x, 0, 255).astype(np.uint8)"
-        )
-    if arr.shape[0] == 0:
-        raise ValueError(f"{what} is empty (0 samples); at least one image is needed")
-    return arr
-
-
-class FeatureExtractor(TransformerMixin, BaseEstimator):
-    """Base class of feature-space plugins: images in, ``n_components`` coordinates out.
-
-    Subclasses set the class attributes ``name`` (the entry-point name, lower case) and
-    ``version``, declare their hyperparameters as keyword arguments of ``__init__`` stored
-    unchanged, and implement ``_fit(images)`` (set attributes ending in ``_``, return
-    ``self``) and ``_transform(images)`` (return ``(n, n_components)`` floats). The base
-    validates the images, checks fitting, transforms in chunks and records ``image_shape_``.
-
-    Attributes
-    ----------
-    image_shape_ : tuple of int
-        ``(height, width, 3)`` of the images seen in ``fit``; ``transform`` requires it.
-    """
-
-    #: Entry-point name (what users type); subclasses must override.
-    name: str = ""
-    #: Plugin version; part of the feature-space cache key, bump it when results change.
-    version: str = "0"
-    #: Images per chunk in ``transform`` (bounds the memory of the float copies).
-    transform_chunk: int = 2048
-
-    # --- the public API ---------------------------------------------------------------
-    def fit(self, images, y=None):
-        """Learn the feature space from ``images``.
-
-        Parameters
-        ----------
-        images : ndarray of shape (n_samples, h, w, 3), uint8
-        y : ignored
-
-        Returns
-        -------
-        self
-        """
-        images = check_images(images)
-        self._fit(images)
-        self.image_shape_ = tuple(images.shape[1:])
-        return self
-
-    def transform(self, images) -> np.ndarray:
-        """Coordinates of ``images`` in the fitted space (out of sample where they are new).
-
-        Parameters
-        ----------
-        images : ndarray of shape (n_samples, h, w, 3), uint8
-            Same ``(h, w, 3)`` as in ``fit``.
-
-        Returns
-        -------
-        features : ndarray of shape (n_samples, n_components), float64
-        """
-        self._check_fitted()
-        images = check_images(images)
-        if tuple(images.shape[1:]) != self.image_shape_:
-            raise ValueError(
-                f"{type(self).__name__} was fitted on images of shape {self.image_shape_} "
-                f"but transform got {tuple(images.shape[1:])}; resize them or refit"
-            )
-        step = max(1, int(self.transform_chunk))
-        parts = [np.asarray(self._transform(images[i:i + step]), dtype=np.float64)
-                 for i in range(0, len(images), step)]
-        return np.concatenate(parts, axis=0)
-
-    def fit_transform(self, images, y=None, **fit_params) -> np.ndarray:
-        """``fit(images)`` then the coordinates of the training images.
-
-        An extractor whose fit places the training images itself (LLE, UMAP) stores them as
-        ``embedding_``; those are returned instead of re-mapping the training images out of
-        sample, which would give slightly different coordinates.
-
-        Returns
-        -------
-        features : ndarray of shape (n_samples, n_components), float64
-        """
-        self.fit(images)
-        embedding = getattr(self, "embedding_", None)
-        if embedding is not None:
-            return np.array(embedding, dtype=np.float64, copy=True)
-        return self.transform(images)
-
-    def get_feature_names_out(self, input_features=None):
-        """``['<name>0', '<name>1', ...]``, one per output coordinate."""
-        self._check_fitted()
-        n = int(getattr(self, "n_components", 0))
-        return np.asarray([f"{self.name}{i}" for i in range(n)], dtype=object)
-
-    # --- for subclasses ---------------------------------------------------------------
-    def _fit(self, images):  # pragma: no cover - abstract
-        raise NotImplementedError(f"{type(self).__name__} must implement _fit(images)")
-
-    def _transform(self, images):  # pragma: no cover - abstract
-        raise NotImplementedError(f"{type(self).__name__} must implement _transform(images)")
-
-    def _check_fitted(self):
-        if not hasattr(self, "image_shape_"):
-            raise NotFittedError(
-                f"this {type(self).__name__} ('{self.name}') is not fitted yet; call "
-                "fit(images) before transform(images)"
-            )
-
-    def __sklearn_is_fitted__(self):
-        return hasattr(self, "image_shape_")
-
-    def _rng_seed(self) -> int:
-        """An int seed from ``random_state`` (None means 0: results are reproducible)."""
-        rs = getattr(self, "random_state", None)
-        if rs is None:
-            return 0
-        if isinstance(rs, np.random.RandomState):
-            return int(rs.randint(0, 2**31 - 1))
-        return int(rs)
-
 
 # --------------------------------------------------------------------------------------
 # scaling to natural frame steps
@@ -363,9 +204,7 @@ def cache_key(db_hash: str, name: str, version: str, params: dict, exclude_os) -
 
 
 def _default_cache_dir() -> Path:
-    from toolkit.commands._common import cache_dir
-
-    return cache_dir() / "features"
+    return cache_dir("features")
 
 
 def _load_cached(path: Path, key: str):
@@ -396,7 +235,7 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
 
     Parameters
     ----------
-    db : toolkit.database.Database
+    db : toolkit.data.database.Database
     name : str
         Entry-point name of a feature plugin (``toolkit plugins`` lists them).
     params : dict, optional
@@ -417,17 +256,12 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
     FeatureSpace
         ``features`` has shape (len(db), n_components + 2).
     """
-    from toolkit.errors import ConfigError
-    from toolkit.progress import progress as bar
-    from toolkit.registry import get_feature_extractor
 
     cls = get_feature_extractor(name)
     params = dict(params or {})
     try:
         extractor = cls(**params)
     except TypeError as e:
-        import inspect
-
         allowed = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
         raise ConfigError(
             f"bad parameters for feature space {name!r}: {e}; its parameters are "
@@ -494,8 +328,6 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
         exclude_os=exclude, cache_hit=False,
     )
     if path is not None:
-        from toolkit._io import atomic_path
-
         space.cache_path = str(path)
         with atomic_path(path, suffix=".pkl.tmp") as tmp:
             with open(tmp, "wb") as f:

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit import costs as _costs
-from toolkit.costs import CostParams
 from toolkit.errors import DatabaseError
+from toolkit.selection import costs as _costs
+from toolkit.selection.costs import CostParams
 
 #: Elements of one block of the all-pairs computation (fits a core's L2 cache in float32).
 BLOCK_ELEMENTS = 1 << 16
@@ -521,7 +521,7 @@ def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(
     inventory : tuple of str, optional
         Phone names (default ``targets.inventory``); used for silence and messages.
     M : ndarray of shape (n_phones, n_phones), optional
-        Phone distance matrix; default :func:`toolkit.costs.phone_distance_matrix` over
+        Phone distance matrix; default :func:`toolkit.selection.costs.phone_distance_matrix` over
         the candidate samples.
     dtype : numpy dtype
         Precision of the all-pairs concatenation costs (float32: half the memory traffic).

@@ -239,7 +239,7 @@ def render_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER
 
     Parameters
     ----------
-    db : toolkit.database.Database
+    db : toolkit.data.database.Database
         Needs ``images``; uses ``background`` (m, H, W, 3) and ``background_mouth`` (m, 4)
         when present, else a plain canvas twice the mouth size.
     indices : array of int, shape (T,)

@@ -7,8 +7,8 @@ import html
 import json
 from pathlib import Path
 
-from toolkit._io import write_bytes_atomic, write_text_atomic
-from toolkit.report import _fig_png, _fmt, _html_page, _html_table, _md_table
+from toolkit.files import write_bytes_atomic, write_text_atomic
+from toolkit.report.compare import _fig_png, _fmt, _html_page, _html_table, _md_table
 
 
 def figures(res) -> dict:

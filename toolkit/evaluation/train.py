@@ -123,7 +123,7 @@ class Evaluator:
     def __call__(self, params, tag: str = "") -> dict:
         from joblib import Parallel, delayed
 
-        from toolkit.harness import _select_one, light_database, score_path
+        from toolkit.evaluation.compare import _select_one, light_database, score_path
 
         k = self.key(params)
         if k in self.done:
@@ -161,13 +161,22 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     """Train the cost parameters; returns the results dictionary (kind ``train``)."""
     from scipy.optimize import minimize_scalar
 
+    from toolkit.evaluation.compare import (
+        RESULTS_SCHEMA,
+        RESULTS_VERSION,
+        _select_one,
+        cost_params,
+        environment,
+        light_database,
+        open_database,
+        plugin_versions,
+        score_path,
+        split_sequences,
+    )
+    from toolkit.evaluation.stats import bootstrap_ci, paired_wilcoxon
     from toolkit.features import fit_feature_space
-    from toolkit.harness import (RESULTS_SCHEMA, RESULTS_VERSION, _select_one, cost_params,
-                                 environment, light_database, open_database, plugin_versions,
-                                 score_path, split_sequences)
     from toolkit.progress import progress as bar
     from toolkit.registry import get_feature_extractor, get_selector
-    from toolkit.stats import bootstrap_ci, paired_wilcoxon
 
     t_start = time.perf_counter()
     tc = cfg["train"]

@@ -8,7 +8,7 @@ Three formats give the same in-memory :class:`Alignment`:
 * HTK label files: ``start end label`` per line, times in units of 100 ns.
 * CSV: ``start,end,phone`` per line, times in seconds, an optional header line.
 
-Labels are normalised by :func:`toolkit.phones.normalise_label` (stress digits, case, the
+Labels are normalised by :func:`toolkit.data.phones.normalise_label` (stress digits, case, the
 aligner spellings of silence and pauses). Every malformed input raises
 :class:`~toolkit.errors.AlignmentError` naming the file and the line or interval.
 """
@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.data.phones import DEFAULT_INVENTORY, normalise_label
 from toolkit.errors import AlignmentError
-from toolkit.phones import DEFAULT_INVENTORY, normalise_label
 
 #: Two intervals closer than this (seconds) are treated as touching (float round-off).
 TOLERANCE = 1e-4
@@ -165,7 +165,7 @@ def _build(rows, source, inventory, what="line"):
             raise AlignmentError(
                 f"{loc}: unknown phone {label!r}; expected one of the inventory "
                 f"({', '.join(inventory)}) or an aligner spelling of silence "
-                "(sil, sp, spn, empty); see toolkit.phones for the mapping"
+                "(sil, sp, spn, empty); see toolkit.data.phones for the mapping"
             ) from None
         if starts:
             prev_end = ends[-1]

@@ -2,9 +2,9 @@
 
 :func:`ingest` is `toolkit ingest`: it reads the video (PyAV; the frame rate comes from the
 file), checks that the alignment covers it, gets facial points per frame (an OpenFace 2.0 or
-named-points CSV, or the built-in detector; :mod:`toolkit.ingest_landmarks`), estimates the
-head pose and cuts normalised mouth images (:mod:`toolkit.ingest_pose`), measures the mouth
-geometry, and writes the :class:`~toolkit.database.Database` atomically. Any error leaves an
+named-points CSV, or the built-in detector; :mod:`toolkit.ingest.landmarks`), estimates the
+head pose and cuts normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth
+geometry, and writes the :class:`~toolkit.data.database.Database` atomically. Any error leaves an
 existing database file exactly as it was.
 
 Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
@@ -22,10 +22,25 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.ingest_landmarks import MIN_CONFIDENCE, FacePoints, FaceTracker, IngestError, \
-    read_landmarks
-from toolkit.ingest_pose import DEFAULT_MOUTH_DROP, IOD_FRACTION, face_template, fit_poses, \
-    image_geometry, lip_geometry, mouth_poses, smooth_poses, usable_background, warp_mouth
+from toolkit.ingest.landmarks import (
+    MIN_CONFIDENCE,
+    FacePoints,
+    FaceTracker,
+    IngestError,
+    read_landmarks,
+)
+from toolkit.ingest.pose import (
+    DEFAULT_MOUTH_DROP,
+    IOD_FRACTION,
+    face_template,
+    fit_poses,
+    image_geometry,
+    lip_geometry,
+    mouth_poses,
+    smooth_poses,
+    usable_background,
+    warp_mouth,
+)
 
 __all__ = ["ingest", "IngestError", "read_video_info", "iter_frames", "write_video",
            "FacePoints", "read_landmarks"]
@@ -153,7 +168,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         The recording (any container and codec FFmpeg reads); its frame rate is used.
     alignment : str or Path
         Phone alignment of the recording (TextGrid, HTK .lab or CSV; see
-        :func:`toolkit.alignment.read_alignment`). It must last as long as the video, within
+        :func:`toolkit.data.alignment.read_alignment`). It must last as long as the video, within
         one frame.
     db_path : str or Path
         Database to write. Without ``append`` it must not exist yet; with ``append`` it must.
@@ -206,9 +221,9 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         malformed alignment or database file. The database file is untouched in every case.
     """
     from toolkit import __version__
-    from toolkit.alignment import read_alignment
-    from toolkit.database import Database
-    from toolkit.phones import DEFAULT_INVENTORY
+    from toolkit.data.alignment import read_alignment
+    from toolkit.data.database import Database
+    from toolkit.data.phones import DEFAULT_INVENTORY
     from toolkit.progress import progress as bar
 
     video, alignment, db_path = Path(video), Path(alignment), Path(db_path)
@@ -457,7 +472,7 @@ def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
     """The old database plus one sequence (a new Database; ``old`` is not changed)."""
     import cv2
 
-    from toolkit.database import Database
+    from toolkit.data.database import Database
 
     n_new = len(new["os"])
     art = None

@@ -2,7 +2,7 @@
 
 Targets come from a phone alignment (a recorded test sequence) or from a phone sequence with
 durations (a TTS front end). Both are sampled at the video frame rate by the frame-centre rule
-of :meth:`toolkit.alignment.Alignment.sample`: frame ``i`` shows the phone spoken at time
+of :meth:`toolkit.data.alignment.Alignment.sample`: frame ``i`` shows the phone spoken at time
 ``(i + 0.5) / fps``.
 """
 
@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolkit.alignment import Alignment
+from toolkit.data.alignment import Alignment
+from toolkit.data.phones import DEFAULT_INVENTORY, normalise_label
 from toolkit.errors import AlignmentError
-from toolkit.phones import DEFAULT_INVENTORY, normalise_label
 
 
 @dataclass
@@ -64,13 +64,13 @@ class Targets:
     @property
     def silence(self) -> int:
         """Index of the label used for context outside the utterance."""
-        from toolkit.costs import silence_index
+        from toolkit.selection.costs import silence_index
 
         return silence_index(self.inventory)
 
     def context(self, n: int) -> np.ndarray:
         """Phonetic context indices ``T_{i+t}``, shape ``(T, 2n+1)``; silence outside."""
-        from toolkit.costs import target_context
+        from toolkit.selection.costs import target_context
 
         return target_context(self.phone, n, self.silence)
 
@@ -123,7 +123,7 @@ def targets_from_phones(phones, durations_s, fps: float, inventory=DEFAULT_INVEN
     ----------
     phones : sequence of str
         Phone labels as a TTS or dictionary writes them (stress digits, aliases of silence
-        are normalised by :func:`toolkit.phones.normalise_label`).
+        are normalised by :func:`toolkit.data.phones.normalise_label`).
     durations_s : sequence of float, same length
         Duration of each phone in seconds (> 0).
     fps : float

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit._io import write_bytes_atomic
 from toolkit.errors import ConfigError
+from toolkit.files import write_bytes_atomic
 
 #: A spread of viseme classes: silence, bilabial, labiodental, dental, alveolar,
 #: postalveolar, velar, open, spread and rounded vowels, and a rounded glide.
@@ -33,7 +33,7 @@ def contact_sheet(db, out, phones=None, per_phone: int = 6, seed: int = 0) -> Pa
 
     Parameters
     ----------
-    db : toolkit.database.Database
+    db : toolkit.data.database.Database
     out : str or path
         PNG file to write (atomically).
     phones : sequence of str, optional

@@ -1,7 +1,7 @@
 """Unit selection: the Selector plugin contract, the Path it returns, and ``synthesise``,
 which turns a recorded sequence (held out) or arbitrary targets into a selected path.
 
-A selector receives a :class:`~toolkit.lattice.Lattice` and returns one candidate per target
+A selector receives a :class:`~toolkit.selection.lattice.Lattice` and returns one candidate per target
 frame. It never computes costs itself: the lattice does, and :meth:`Path.from_positions`
 prices the chosen path with the lattice's one exact definition, so paths of different
 selectors (and of the brute-force reference in :mod:`toolkit.testing.selectors`) compare
@@ -226,9 +226,9 @@ def synthesise(db, features, target_os=None, *, alignment=None, targets=None,
         With ``info["lattice_seconds"]`` the lattice construction time and
         ``info["target_os"]`` the sequence (or None).
     """
-    from toolkit.costs import CostParams
-    from toolkit.lattice import Lattice
-    from toolkit.targets import targets_from_alignment
+    from toolkit.selection.costs import CostParams
+    from toolkit.selection.lattice import Lattice
+    from toolkit.selection.targets import targets_from_alignment
 
     given = sum(x is not None for x in (target_os, alignment, targets))
     if given != 1:

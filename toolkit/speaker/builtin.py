@@ -13,18 +13,17 @@ import sys
 from pathlib import Path
 
 from toolkit import __version__
+from toolkit.cache import cache_dir
 
 
 def builtin_path(minutes: float = 10.0, fps: float = 25.0, size: int = 64, seed: int = 0) -> Path:
-    from toolkit.commands._common import cache_dir
-
     return cache_dir() / f"builtin-v{__version__}-{minutes:g}min-{fps:g}fps-{size}px-seed{seed}.h5"
 
 
 def builtin_database(minutes: float = 10.0, fps: float = 25.0, size: int = 64, seed: int = 0,
                      quiet: bool = False):
     """Load the cached built-in speaker, generating it first if needed."""
-    from toolkit.database import load_database
+    from toolkit.data.database import load_database
 
     path = builtin_path(minutes, fps, size, seed)
     if path.exists():

@@ -1,0 +1,1 @@
+"""From a real recording to a mouth database: landmarks, head pose, normalised mouth crops."""
