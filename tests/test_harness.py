@@ -10,12 +10,9 @@ import pytest
 from toolkit.cli import main
 from toolkit.config import load_config
 from toolkit.errors import ConfigError, PluginError
-from toolkit.evaluation.compare import (
-    load_results,
-    run_compare,
-    split_sequences,
-    write_results,
-)
+from toolkit.evaluation.compare import run_compare
+from toolkit.evaluation.protocol import split_sequences
+from toolkit.evaluation.results import load_results, write_results
 
 
 def small_cfg(db_path, **extra):

@@ -67,7 +67,7 @@ def test_train_end_to_end_and_trained_params_are_accepted_by_compare(tmp_path, s
 
 def test_an_interrupted_training_resumes_without_reevaluating(tmp_path, small_corpus_path,
                                                                monkeypatch):
-    from toolkit.evaluation import compare as harness
+    from toolkit.evaluation import train as train_module
 
     out = tmp_path / "train"
     cfg = tiny_cfg(small_corpus_path, refine_evals=0)
@@ -75,16 +75,16 @@ def test_an_interrupted_training_resumes_without_reevaluating(tmp_path, small_co
     lines = (out / "evaluations.jsonl").read_text().splitlines()
     assert len(lines) == 4
     calls = []
-    orig = harness._select_one
+    orig = train_module.select_one
 
     def counting(*a, **k):
         calls.append(1)
         return orig(*a, **k)
-    monkeypatch.setattr(harness, "_select_one", counting)
+    monkeypatch.setattr(train_module, "select_one", counting)
     run_train(cfg, "pca", "greedy", out, log=lambda *a: None)
     # only the held-out test comparison is recomputed (trained + default per test sequence)
     from toolkit.data.database import load_database
-    from toolkit.evaluation.compare import split_sequences
+    from toolkit.evaluation.protocol import split_sequences
 
     n_test = len(split_sequences(load_database(small_corpus_path), 0.25, 0))
     assert len(calls) == 2 * n_test

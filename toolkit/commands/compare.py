@@ -54,7 +54,8 @@ def run(args):
     from pathlib import Path
 
     from toolkit.config import load_config
-    from toolkit.evaluation.compare import run_compare, write_results
+    from toolkit.evaluation.compare import run_compare
+    from toolkit.evaluation.results import write_results
     from toolkit.report.compare import render_report, terminal_table
 
     ov = overrides_from_args(args)

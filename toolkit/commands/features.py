@@ -50,7 +50,7 @@ def _setup(args):
     """Database, feature names, held-out sequences and per-plugin parameters."""
     from toolkit.config import load_config
     from toolkit.data.database import load_database
-    from toolkit.evaluation.compare import split_sequences
+    from toolkit.evaluation.protocol import split_sequences
     from toolkit.registry import parse_names
 
     db = load_database(args.db)

@@ -15,7 +15,7 @@ def register(sub):
 def run(args):
     from pathlib import Path
 
-    from toolkit.evaluation.compare import load_results
+    from toolkit.evaluation.results import load_results
 
     res = load_results(args.results)
     out = Path(args.out) if args.out else Path(args.results).parent

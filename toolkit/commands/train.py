@@ -26,7 +26,7 @@ def run(args):
 
     from toolkit.commands.compare import overrides_from_args
     from toolkit.config import load_config
-    from toolkit.evaluation.compare import write_results
+    from toolkit.evaluation.results import write_results
     from toolkit.evaluation.train import run_train, trained_toml
     from toolkit.files import write_text_atomic
     from toolkit.report.train import render_train_report

@@ -39,6 +39,20 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import ConfigError
+from toolkit.evaluation.protocol import (
+    cost_params,
+    light_database,
+    open_database,
+    score_path,
+    select_one,
+    split_sequences,
+)
+from toolkit.evaluation.results import (
+    RESULTS_SCHEMA,
+    RESULTS_VERSION,
+    environment,
+    plugin_versions,
+)
 
 #: Ranges of the optional further search (sampled uniformly; log-uniform for the betas).
 SEARCH_SPACE = {
@@ -123,14 +137,12 @@ class Evaluator:
     def __call__(self, params, tag: str = "") -> dict:
         from joblib import Parallel, delayed
 
-        from toolkit.evaluation.compare import _select_one, light_database, score_path
-
         k = self.key(params)
         if k in self.done:
             return self.done[k]
         if self._light is None:
             self._light = light_database(self.db)
-        work = (delayed(_select_one)(self._light, self.space.features, o,
+        work = (delayed(select_one)(self._light, self.space.features, o,
                                      self.exclude_os + [o], self.selector_name,
                                      self.selector_params, params, False)
                 for o in self.targets_os)
@@ -161,18 +173,6 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     """Train the cost parameters; returns the results dictionary (kind ``train``)."""
     from scipy.optimize import minimize_scalar
 
-    from toolkit.evaluation.compare import (
-        RESULTS_SCHEMA,
-        RESULTS_VERSION,
-        _select_one,
-        cost_params,
-        environment,
-        light_database,
-        open_database,
-        plugin_versions,
-        score_path,
-        split_sequences,
-    )
     from toolkit.evaluation.stats import bootstrap_ci, paired_wilcoxon
     from toolkit.features import fit_feature_space
     from toolkit.progress import progress as bar
@@ -294,7 +294,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
             work.append((label, o, p))
     from joblib import Parallel, delayed
 
-    outs = Parallel(n_jobs=jobs)(delayed(_select_one)(light, space.features, o, test_os,
+    outs = Parallel(n_jobs=jobs)(delayed(select_one)(light, space.features, o, test_os,
                                                       selector_name, sel_params, p, False)
                                  for label, o, p in work)
     for (label, o, p), out in zip(work, outs):

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 from pathlib import Path
 
 from toolkit.files import write_bytes_atomic, write_text_atomic
+from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
 
 RANKED = ["pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
           "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
@@ -25,16 +25,6 @@ VISEME_COLOURS = {
     "alveolar": "#bcbd22", "postalveolar": "#e377c2", "velar": "#7f7f7f", "rounded": "#1f77b4",
     "open": "#2ca02c", "spread": "#9467bd", "other": "#17becf",
 }
-
-
-def _fmt(v, digits=3):
-    if v is None:
-        return "n/a"
-    if isinstance(v, float):
-        if abs(v) >= 1000:
-            return f"{v:.0f}"
-        return f"{v:.{digits}g}"
-    return str(v)
 
 
 def _ok_combos(res):
@@ -55,14 +45,6 @@ def _not_worse_than_best(res, metric, key):
 # --------------------------------------------------------------------------------------
 # figures
 # --------------------------------------------------------------------------------------
-def _fig_png(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
-
 
 def figures(res) -> dict:
     """Name -> (PNG bytes, caption) for every figure the results allow."""
@@ -110,7 +92,7 @@ def figures(res) -> dict:
             ax.axis("off")
         fig.suptitle("Means over test sequences with bootstrap 95% confidence intervals", fontsize=11)
         fig.tight_layout()
-        figs["metrics"] = (_fig_png(fig), "Metric means over the test sequences, with bootstrap "
+        figs["metrics"] = (fig_png(fig), "Metric means over the test sequences, with bootstrap "
                            "95% confidence intervals (colour: feature space, hatching: selector).")
 
     ill = res.get("illustrations") or {}
@@ -136,7 +118,7 @@ def figures(res) -> dict:
         ax.set_title(f"Mouth height of test sequence {ill['sequence']}: \"{ill['text']}\"",
                      fontsize=10, pad=16)
         ax.legend(fontsize=8, ncol=4, loc="lower right")
-        figs["trajectory"] = (_fig_png(fig), "Recorded versus synthesised mouth height of one "
+        figs["trajectory"] = (fig_png(fig), "Recorded versus synthesised mouth height of one "
                               "test sequence, with its phones.")
 
     # frame strips (the source's Fig. 6)
@@ -169,7 +151,7 @@ def figures(res) -> dict:
                      f"{ill['sequence']}: phone and frame above, source sequence:frame of each "
                      "selected sample below", fontsize=9)
         fig.tight_layout()
-        figs["strips"] = (_fig_png(fig), "Recorded and synthesised mouths, frame by frame.")
+        figs["strips"] = (fig_png(fig), "Recorded and synthesised mouths, frame by frame.")
 
     # embedding scatter (the source's Fig. 3)
     sc = ill.get("scatter") or {}
@@ -187,7 +169,7 @@ def figures(res) -> dict:
             ax.set_ylabel(d["columns"][1] if d.get("columns") else "2")
         axes[0][-1].legend(fontsize=7, markerscale=3, loc="center left", bbox_to_anchor=(1, 0.5))
         fig.tight_layout()
-        figs["scatter"] = (_fig_png(fig), "Every feature space's first two coordinates, one "
+        figs["scatter"] = (fig_png(fig), "Every feature space's first two coordinates, one "
                            "point per sample, coloured by viseme class.")
 
     # cost breakdown per combination
@@ -208,7 +190,7 @@ def figures(res) -> dict:
         ax.set_title("Where the cost goes (f is in each space's own units)", fontsize=10)
         ax.legend(fontsize=8)
         fig.tight_layout()
-        figs["costs"] = (_fig_png(fig), "Mean cost per frame of the selected paths, split into "
+        figs["costs"] = (fig_png(fig), "Mean cost per frame of the selected paths, split into "
                          "target cost, skip/jump penalty and feature step.")
 
     # runtimes
@@ -227,7 +209,7 @@ def figures(res) -> dict:
         axes[1].set_title("Selection speed: seconds of speech per second", fontsize=10)
         axes[1].tick_params(axis="x", rotation=30, labelsize=8)
         fig.tight_layout()
-        figs["runtimes"] = (_fig_png(fig), "Fit times of the feature spaces and real-time factors "
+        figs["runtimes"] = (fig_png(fig), "Fit times of the feature spaces and real-time factors "
                             "of the selections.")
     return figs
 
@@ -253,7 +235,7 @@ def summary_rows(res, metrics=None):
             if v is None:
                 row.append("n/a")
                 continue
-            cell = _fmt(v["mean"])
+            cell = fmt(v["mean"])
             if res["summary"]["best"].get(m) == k:
                 cell += " *"
             elif _not_worse_than_best(res, m, k):
@@ -282,14 +264,8 @@ def _ci_cell(v):
     if v is None:
         return "n/a"
     if v["ci_low"] is None:
-        return _fmt(v["mean"])
-    return f"{_fmt(v['mean'])} [{_fmt(v['ci_low'])}, {_fmt(v['ci_high'])}]"
-
-
-def _md_table(header, rows):
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(out)
+        return fmt(v["mean"])
+    return f"{fmt(v['mean'])} [{fmt(v['ci_low'])}, {fmt(v['ci_high'])}]"
 
 
 def _sections(res):
@@ -314,8 +290,8 @@ def _sections(res):
     tests = []
     for m, ts in res["summary"]["tests"].items():
         for t in ts:
-            tests.append([m, t["a"], t["b"], t["n"], _fmt(t["median_diff"]), _fmt(t["p"]),
-                          _fmt(t["p_holm"]), "yes" if t["significant"] else "no"])
+            tests.append([m, t["a"], t["b"], t["n"], fmt(t["median_diff"]), fmt(t["p"]),
+                          fmt(t["p_holm"]), "yes" if t["significant"] else "no"])
     failed = [[k, c["error"]] for k, c in res["combinations"].items() if c["status"] != "ok"]
     return intro, (header, rows), (ci_header, ci_rows), tests, failed
 
@@ -326,52 +302,19 @@ def render_markdown(res, fig_names: dict) -> str:
     md += ["## Summary", "", "`*` best, `~` not significantly different from the best "
            f"(paired Wilcoxon signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
            "`feature_distance` is measured in each feature space's own units and is not "
-           "comparable across feature spaces.", "", _md_table(h, rows), ""]
-    md += ["## Means with bootstrap 95% confidence intervals", "", _md_table(ch, crows), ""]
+           "comparable across feature spaces.", "", md_table(h, rows), ""]
+    md += ["## Means with bootstrap 95% confidence intervals", "", md_table(ch, crows), ""]
     for name, (fname, caption) in fig_names.items():
         md += [f"## {caption.split(':')[0].split(',')[0]}", "", f"![{caption}](figures/{fname})",
                "", caption, ""]
     if tests:
-        md += ["## Paired tests", "", _md_table(["metric", "a", "b", "n", "median a-b", "p",
+        md += ["## Paired tests", "", md_table(["metric", "a", "b", "n", "median a-b", "p",
                                                   "p (Holm)", "significant"], tests), ""]
     if failed:
-        md += ["## Failed combinations", "", _md_table(["combination", "error"], failed), ""]
+        md += ["## Failed combinations", "", md_table(["combination", "error"], failed), ""]
     md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
            "environment": res["environment"], "plugins": res["plugins"]}, indent=1), "```", ""]
     return "\n".join(md)
-
-
-def _html_table(header, rows, cls="") -> str:
-    """An HTML table; a cell ending in `` *`` is shown bold with a star, `` ~`` with a ≈."""
-    e = html.escape
-    out = [f'<table class="{cls}"><tr>' + "".join(f"<th>{e(str(x))}</th>" for x in header)
-           + "</tr>"]
-    for r in rows:
-        cells = []
-        for c in r:
-            s = e(str(c))
-            if s.endswith(" *"):
-                s = f"<b>{s[:-2]}</b>&nbsp;&#9733;"
-            elif s.endswith(" ~"):
-                s = f"{s[:-2]}&nbsp;&asymp;"
-            cells.append(f"<td>{s}</td>")
-        out.append("<tr>" + "".join(cells) + "</tr>")
-    return "\n".join(out) + "</table>"
-
-
-_STYLE = ("body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;}"
-          "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
-          "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
-          "th{background:#f0f0f0}td:first-child{text-align:left}"
-          "figure{margin:1.5em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}"
-          "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}")
-
-
-def _html_page(title: str, body: list) -> str:
-    """A self-contained HTML page around ``body`` (a list of HTML fragments)."""
-    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-            f"</title><style>{_STYLE}</style></head><body>" + "\n".join(body)
-            + "</body></html>\n")
 
 
 def render_html(res, figs: dict) -> str:
@@ -390,21 +333,21 @@ def render_html(res, figs: dict) -> str:
             "<p>&#9733; best; &asymp; not significantly different from the best (paired Wilcoxon "
             f"signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
             "<code>feature_distance</code> is in each feature space's own units and is not "
-            "comparable across feature spaces.</p>", _html_table(h, rows, "summary"),
-            "<h2>Means with bootstrap 95% confidence intervals</h2>", _html_table(ch, crows)]
+            "comparable across feature spaces.</p>", html_table(h, rows, "summary"),
+            "<h2>Means with bootstrap 95% confidence intervals</h2>", html_table(ch, crows)]
     for name, (png, caption) in figs.items():
         b64 = base64.b64encode(png).decode("ascii")
         body += [f'<figure><img alt="{e(name)}" src="data:image/png;base64,{b64}">'
                  f"<figcaption>{e(caption)}</figcaption></figure>"]
     if tests:
-        body += ["<h2>Paired tests</h2>", _html_table(["metric", "a", "b", "n", "median a-b", "p",
+        body += ["<h2>Paired tests</h2>", html_table(["metric", "a", "b", "n", "median a-b", "p",
                                                  "p (Holm)", "significant"], tests)]
     if failed:
-        body += ["<h2>Failed combinations</h2>", _html_table(["combination", "error"], failed)]
+        body += ["<h2>Failed combinations</h2>", html_table(["combination", "error"], failed)]
     repro = json.dumps({"config": res["config"], "environment": res["environment"],
                         "plugins": res["plugins"], "corpus": res["corpus"]}, indent=1)
     body += ["<h2>Reproduction</h2>", f"<pre>{e(repro)}</pre>"]
-    return _html_page("toolkit comparison", body)
+    return html_page("toolkit comparison", body)
 
 
 def render_report(res: dict, out_dir) -> dict:

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from toolkit.files import write_bytes_atomic, write_text_atomic
-from toolkit.report.compare import _fig_png, _fmt, _html_page, _html_table, _md_table
+from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
 
 
 def figures(res) -> dict:
@@ -46,7 +46,7 @@ def figures(res) -> dict:
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper center")
     fig.tight_layout()
-    figs["objective"] = (_fig_png(fig), "Lip-sync error and smoothness of the training "
+    figs["objective"] = (fig_png(fig), "Lip-sync error and smoothness of the training "
                          "re-syntheses against alpha_c / alpha_t (grid and refinement points).")
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -66,7 +66,7 @@ def figures(res) -> dict:
     fig.tight_layout()
     rule = ("nearest the utopia point after normalising both objectives over the front"
             if res["pareto"] else "the lowest lip-sync error")
-    figs["pareto"] = (_fig_png(fig), "All evaluated parameter sets, the Pareto front and the "
+    figs["pareto"] = (fig_png(fig), "All evaluated parameter sets, the Pareto front and the "
                       f"chosen operating point ({rule}).")
 
     per = res["test"]["per_sequence"]
@@ -82,7 +82,7 @@ def figures(res) -> dict:
         ax.set_ylabel("trained parameters: lip-sync error")
         ax.set_title("Held-out test sequences (below the diagonal: trained is better)", fontsize=9)
         fig.tight_layout()
-        figs["heldout"] = (_fig_png(fig), "Per test sequence, the lip-sync error with trained "
+        figs["heldout"] = (fig_png(fig), "Per test sequence, the lip-sync error with trained "
                            "against default parameters.")
     return figs
 
@@ -91,14 +91,14 @@ def _tables(res):
     comp = res["test"]["comparison"]
     rows = []
     for m, c in comp.items():
-        rows.append([m, f"{_fmt(c['trained']['mean'])} [{_fmt(c['trained']['ci_low'])}, "
-                        f"{_fmt(c['trained']['ci_high'])}]",
-                     f"{_fmt(c['default']['mean'])} [{_fmt(c['default']['ci_low'])}, "
-                     f"{_fmt(c['default']['ci_high'])}]",
-                     c["n"], _fmt(c["p"]), "yes" if c["significant"] else "no"])
-    cv = [[c["fold"], _fmt(c["chosen_ratio"]), _fmt(c["trained_lip"]), _fmt(c["default_lip"]),
+        rows.append([m, f"{fmt(c['trained']['mean'])} [{fmt(c['trained']['ci_low'])}, "
+                        f"{fmt(c['trained']['ci_high'])}]",
+                     f"{fmt(c['default']['mean'])} [{fmt(c['default']['ci_low'])}, "
+                     f"{fmt(c['default']['ci_high'])}]",
+                     c["n"], fmt(c["p"]), "yes" if c["significant"] else "no"])
+    cv = [[c["fold"], fmt(c["chosen_ratio"]), fmt(c["trained_lip"]), fmt(c["default_lip"]),
            len(c["sequences"])] for c in res["cv"]]
-    params = [[k, _fmt(res["default_params"][k]), _fmt(res["trained_params"][k])]
+    params = [[k, fmt(res["default_params"][k]), fmt(res["trained_params"][k])]
               for k in res["trained_params"]]
     return rows, cv, params
 
@@ -117,7 +117,7 @@ def _intro(res):
             f"{len(res['split']['targets'])} training sequences re-synthesised per evaluation; "
             f"{len(res['split']['test'])} test sequences held out of everything: "
             f"{', '.join(res['split']['test'])}.",
-            f"Chosen alpha_c / alpha_t = {_fmt(res['chosen']['ratio'])} "
+            f"Chosen alpha_c / alpha_t = {fmt(res['chosen']['ratio'])} "
             f"({res['chosen']['tag']} point), {len(res['evaluations'])} evaluations, "
             f"{res['wall_seconds']:.0f} s."]
 
@@ -131,9 +131,9 @@ def render_train_report(res: dict, out_dir) -> dict:
     rows, cv, params = _tables(res)
     md = ["# Training report", ""] + [f"- {x}" for x in _intro(res)] + [""]
     md += ["## Held-out test sequences: trained against default parameters", "",
-           _md_table(HEAD_TEST, rows), ""]
-    md += ["## Parameters", "", _md_table(["parameter", "default", "trained"], params), ""]
-    md += ["## Cross-validation over sequence folds (grid ratios)", "", _md_table(HEAD_CV, cv), ""]
+           md_table(HEAD_TEST, rows), ""]
+    md += ["## Parameters", "", md_table(["parameter", "default", "trained"], params), ""]
+    md += ["## Cross-validation over sequence folds (grid ratios)", "", md_table(HEAD_CV, cv), ""]
     for name, (_, cap) in figs.items():
         md += [f"![{cap}](figures/train-{name}.png)", "", cap, ""]
     md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
@@ -143,12 +143,12 @@ def render_train_report(res: dict, out_dir) -> dict:
     body = ["<h1>Training report</h1>",
             "<ul>" + "".join(f"<li>{e(x).replace('`', '')}</li>" for x in _intro(res)) + "</ul>",
             "<h2>Held-out test sequences: trained against default parameters</h2>",
-            _html_table(HEAD_TEST, rows), "<h2>Parameters</h2>",
-            _html_table(["parameter", "default", "trained"], params),
-            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", _html_table(HEAD_CV, cv)]
+            html_table(HEAD_TEST, rows), "<h2>Parameters</h2>",
+            html_table(["parameter", "default", "trained"], params),
+            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", html_table(HEAD_CV, cv)]
     for name, (png, cap) in figs.items():
         body.append(f'<figure><img alt="{name}" src="data:image/png;base64,'
                     f'{base64.b64encode(png).decode()}"><figcaption>{e(cap)}</figcaption></figure>')
     body.append(f"<h2>Reproduction</h2><pre>{e(json.dumps({'config': res['config'], 'environment': res['environment']}, indent=1))}</pre>")
-    write_text_atomic(out / "report.html", _html_page("toolkit training", body))
+    write_text_atomic(out / "report.html", html_page("toolkit training", body))
     return {"html": out / "report.html", "md": out / "report.md"}

@@ -1,0 +1,133 @@
+"""Results files: ``results.json`` (versioned schema ``toolkit.results``) and
+``results.csv``, written atomically and read back with a check of the schema.
+
+Floats are rounded to 6 significant digits and NaN is written as ``null`` (asv's style), so
+results diff well; the reports are rendered from the JSON alone.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from toolkit import FEATURES_GROUP, SELECTORS_GROUP, __version__
+from toolkit.errors import ToolkitError
+from toolkit.evaluation.metrics import METRICS
+from toolkit.files import write_text_atomic
+from toolkit.registry import discover
+
+RESULTS_SCHEMA = "toolkit.results"
+RESULTS_VERSION = 1
+
+
+def environment() -> dict:
+    """Versions of Python, the platform and the packages the results depend on."""
+    from importlib import metadata
+
+    pk = {}
+    for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-python-headless", "pymetis",
+                 "umap-learn", "torch", "joblib"):
+        try:
+            pk[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pk[name] = None
+    return {"toolkit": __version__, "python": sys.version.split()[0],
+            "platform": platform.platform(), "packages": pk}
+
+
+def plugin_versions(feature_names, selector_names) -> dict:
+    out = {}
+    for group, names in ((FEATURES_GROUP, feature_names), (SELECTORS_GROUP, selector_names)):
+        plugins = discover(group)
+        for n in names:
+            info = plugins.get(n)
+            out[n] = {"group": group, "value": info.value if info else None,
+                      "package": info.package if info else None,
+                      "version": str(getattr(info.cls, "version", None) or info.version)
+                      if info else None}
+    return out
+
+
+def clean_json(x, digits: int = 6):
+    """Round floats to ``digits`` significant digits and make NaN ``NaN`` (asv's style)."""
+    if isinstance(x, dict):
+        return {str(k): clean_json(v, digits) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [clean_json(v, digits) for v in x]
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        if not np.isfinite(x):
+            return None if np.isnan(x) else x
+        return float(f"{x:.{digits}g}")
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.ndarray):
+        return clean_json(x.tolist(), digits)
+    return x
+
+
+def write_results(results: dict, out_dir) -> Path:
+    """Write ``results.json`` and ``results.csv`` into ``out_dir`` (atomically)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "results.json", json.dumps(clean_json(results), indent=1) + "\n")
+    write_text_atomic(out / "results.csv", results_csv(results))
+    return out / "results.json"
+
+
+def results_csv(results: dict) -> str:
+    """One row per combination and test sequence, every metric a column.
+
+    For a training run: one row per test sequence and parameter set (trained, default).
+    """
+    import csv
+
+    cols = ["features", "selector", "sequence", "status"] + list(METRICS) + ["jumps", "frames", "error"]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    if results.get("kind") == "train":
+        cols = ["features", "selector", "params", "sequence", "lip", "smooth"] + list(METRICS)
+        w.writerow(cols)
+        for label, per in results["test"]["per_sequence"].items():
+            for seq, m in per.items():
+                row = [results["features_name"], results["selector"], label, seq]
+                for k in cols[4:]:
+                    v = m.get(k, "")
+                    row.append(f"{v:.6g}" if isinstance(v, float) else v)
+                w.writerow(row)
+        return buf.getvalue()
+    w.writerow(cols)
+    for c in results["combinations"].values():
+        for seq, m in c["sequences"].items():
+            row = [c["features"], c["selector"], seq, m.get("status", "ok")]
+            for k in cols[4:]:
+                v = m.get(k, "")
+                row.append(f"{v:.6g}" if isinstance(v, float) else v)
+            w.writerow(row)
+        if not c["sequences"]:
+            w.writerow([c["features"], c["selector"], "", c["status"]] + [""] * (len(cols) - 5)
+                       + [c["error"] or ""])
+    return buf.getvalue()
+
+
+def load_results(path) -> dict:
+    path = Path(path)
+    try:
+        res = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ToolkitError(f"{path}: no such results file") from None
+    except json.JSONDecodeError as e:
+        raise ToolkitError(f"{path}: not a JSON results file ({e})") from None
+    if res.get("schema") != RESULTS_SCHEMA:
+        raise ToolkitError(f"{path}: not a toolkit results file (schema {res.get('schema')!r})")
+    if res.get("schema_version") != RESULTS_VERSION:
+        raise ToolkitError(f"{path}: results schema version {res.get('schema_version')}, this "
+                           f"toolkit reads {RESULTS_VERSION}")
+    return res
