@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.errors import ConfigError, ToolkitError
+from toolkit.errors import ToolkitError
 
 TEXT = "Bob and Pam bought a mop. Papa, mama, Bob."
 
@@ -108,9 +108,9 @@ def test_blended_region_has_no_hard_edge_in_the_video(result, small_db):
     from toolkit.animate.render import (
         background_index,
         database_mask,
-        mouth_transform,
         render_frames,
     )
+    from toolkit.data.pose import pose_matrix
 
     idx = np.asarray(result["indices"])
     soft_mask = database_mask(small_db)
@@ -123,7 +123,7 @@ def test_blended_region_has_no_hard_edge_in_the_video(result, small_db):
         worst = 0.0
         for k in range(0, len(frames), 5):
             b = int(background_index(k, len(small_db.background)))
-            M = mouth_transform(small_db.background_mouth[b], (h, w))
+            M = pose_matrix(small_db.background_mouth[b], (h, w))
             alpha = cv2.warpAffine(soft_mask, M, (W, H), flags=cv2.INTER_LINEAR)
             rim = (alpha > 0.01) & (alpha < 0.5)  # skin around the mouth, no lips
             diff = frames[k].astype(float) - small_db.background[b].astype(float)
@@ -212,39 +212,3 @@ def test_animate_command(small_db, tmp_path, capsys):
     assert "nothing to say" in capsys.readouterr().err
 
 
-# --- cost parameters -------------------------------------------------------------------
-def test_params_from_a_costs_table_or_top_level_keys(tmp_path):
-    from toolkit.animate.pipeline import load_params
-    from toolkit.selection.costs import CostParams
-
-    assert load_params(None) == CostParams()
-    p = tmp_path / "trained.toml"
-    p.write_text("[costs]\nalpha_t = 1.0\nalpha_c = 2.5\nmax_candidates = 0\n")
-    assert load_params(p).alpha_c == 2.5 and load_params(p).max_candidates is None
-    q = tmp_path / "flat.toml"
-    q.write_text('note = "from a notebook"\nalpha_c = 0.5\np = 4\n')
-    assert (load_params(q).alpha_c, load_params(q).p) == (0.5, 4)
-    assert load_params({"n": 3}).n == 3
-
-
-def test_bad_params_files_name_the_file_and_the_problem(tmp_path):
-    from toolkit.animate.pipeline import load_params
-
-    with pytest.raises(ConfigError, match="no such parameter file"):
-        load_params(tmp_path / "missing.toml")
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[costs\n")
-    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
-        load_params(bad)
-    unk = tmp_path / "unk.toml"
-    unk.write_text("[costs]\nalpha = 1\n")
-    with pytest.raises(ConfigError, match="unk.toml: unknown cost parameter 'alpha'"):
-        load_params(unk)
-    none = tmp_path / "none.toml"
-    none.write_text("title = 'x'\n")
-    with pytest.raises(ConfigError, match="no cost parameters found"):
-        load_params(none)
-    rng = tmp_path / "range.toml"
-    rng.write_text("[costs]\np = 1\n")
-    with pytest.raises(ConfigError, match="p=1 is out of range"):
-        load_params(rng)

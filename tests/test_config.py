@@ -68,3 +68,48 @@ def test_bad_toml_and_missing_file(tmp_path):
 def test_dumps_round_trips():
     cfg = load_config(overrides={"features": {"params": {"lle": {"n_neighbors": 9}}}})
     assert tomllib.loads(dumps(cfg)) == cfg
+
+
+def test_dumps_quotes_awkward_keys_and_escapes_awkward_strings():
+    awkward = ['dotted.key', 'a key with spaces', 'say "hi"', "it's", "tab\there",
+               "line\nbreak", "back\\slash", "caf\u00e9 \u00fc\u00f1\u00ee\u00e7\u00f8d\u00e9 \u2603",
+               "", "[table]", "= sign", "#hash"]
+    doc = {
+        "plain": {k: k for k in awkward},
+        "nested": {k: {"value": k, "list": [k, k + "!"]} for k in awkward[:6]},
+        "numbers": {"big": 10 ** 15, "small": 1e-300, "neg": -0.0, "flag": True},
+    }
+    text = dumps(doc)
+    assert tomllib.loads(text) == doc
+    # escaped, not written raw: no string breaks a line or ends a quoted key early
+    assert "\nbreak" not in text and "line\\nbreak" in text
+    assert '"say \\"hi\\""' in text and '"dotted.key"' in text
+
+
+def test_dumps_refuses_what_toml_cannot_hold():
+    with pytest.raises(ConfigError, match="cannot write as TOML"):
+        dumps({"costs": {"max_candidates": None}})
+
+
+def test_a_config_that_is_not_utf8_is_one_line_naming_the_file(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_bytes(b"[corpus]\ndb = \"caf\xe9.h5\"\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert str(e.value) == (f"{p}: the config file is not UTF-8 text (byte 0xe9 at offset 18); "
+                            "save it as UTF-8")
+    # a UTF-8 byte-order mark (some Windows editors write one) is not an error
+    p.write_bytes(b"\xef\xbb\xbf[costs]\nalpha_c = 2.0\n")
+    assert load_config(p)["costs"]["alpha_c"] == 2.0
+
+
+def test_a_non_utf8_config_through_the_command_line_is_exit_status_2(tmp_path, capsys):
+    from toolkit.cli import main
+
+    p = tmp_path / "c.toml"
+    p.write_bytes(b"[train]\nobjective = \"g\xe9ometry\"\n")
+    assert main(["compare", "--config", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "c.toml: the config file is not UTF-8 text" in err
+    assert main(["train", "--config", str(p)]) == 2
+    assert "c.toml: the config file is not UTF-8 text" in capsys.readouterr().err

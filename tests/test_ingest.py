@@ -23,11 +23,19 @@ cv2 = pytest.importorskip("cv2")
 
 from toolkit.data.alignment import Alignment  # noqa: E402
 from toolkit.data.database import Database  # noqa: E402
-from toolkit.ingest.pipeline import IngestError, ingest, write_video  # noqa: E402
-from toolkit.ingest.pose import IOD_FRACTION, pose_matrix, to_image, warp_mouth  # noqa: E402
+from toolkit.data.pose import pose_matrix, to_image  # noqa: E402
+from toolkit.ingest.pipeline import IngestError, ingest  # noqa: E402
+from toolkit.ingest.pose import IOD_FRACTION, warp_mouth  # noqa: E402
+from toolkit.video import VideoError, write_mp4  # noqa: E402
 
 FPS = 25.0
 N = 40
+
+
+def write_video(path, frames, fps, crf: int = 12):
+    """A test recording: the toolkit's one H.264 writer, near-lossless by default."""
+    write_mp4(path, frames, fps, crf=crf)
+    return path
 W = H = 160
 #: Hand-picked points of the astronaut photograph (pixels of the 512x512 image).
 ASTRO = {"left_eye": (203.0, 102.0), "right_eye": (245.6, 103.0), "nose": (223.0, 127.0),
@@ -381,10 +389,10 @@ def _untouched(existing):
 def test_unreadable_video_is_refused(astro, existing, tmp_path):
     bad = tmp_path / "talk09.mp4"
     bad.write_bytes(b"this is not a video" * 50)
-    with pytest.raises(IngestError, match=r"talk09\.mp4: cannot read the video"):
+    with pytest.raises(VideoError, match=r"talk09\.mp4: cannot read the video"):
         ingest(bad, astro["alignment"], existing[0], landmarks=astro["csv"], append=True)
     _untouched(existing)
-    with pytest.raises(IngestError, match="no such video file"):
+    with pytest.raises(VideoError, match="no such video file"):
         ingest(tmp_path / "missing.mp4", astro["alignment"], existing[0], append=True)
     _untouched(existing)
 

@@ -17,7 +17,8 @@ from tests.test_ingest import face_frame_transforms, openface_csv, render_face_v
 from toolkit.config import load_config  # noqa: E402
 from toolkit.data.database import load_database  # noqa: E402
 from toolkit.evaluation.compare import run_compare  # noqa: E402
-from toolkit.ingest.pipeline import ingest, write_video  # noqa: E402
+from toolkit.ingest.pipeline import ingest  # noqa: E402
+from toolkit.video import write_mp4  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,8 @@ def ingested(small_corpus, tmp_path_factory):
         idx = db.sequence_indices(o)
         frames, poses, lips = render_face_video(db, idx)
         name = db.sequence_names[o]
-        video = write_video(tmp / f"{name}.mp4", frames, db.fps, crf=8)
+        video = tmp / f"{name}.mp4"
+        write_mp4(video, frames, db.fps, crf=8)
         (tmp / f"{name}.TextGrid").write_text(db.alignment(o).to_textgrid())
         c, t = face_frame_transforms(poses, db.image_shape[0])
         csv = openface_csv(tmp / f"{name}.csv", (c, t), lips, np.full(len(idx), 0.97),

@@ -5,16 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.data.pose import pose_matrix, to_image, to_normalised
 from toolkit.ingest.pose import (
     face_template,
     fit_poses,
     fit_similarity,
     lip_geometry,
     mouth_poses,
-    pose_matrix,
     smooth_poses,
-    to_image,
-    to_normalised,
     usable_background,
     warp_mouth,
 )

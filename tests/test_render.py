@@ -9,10 +9,10 @@ from toolkit.animate.render import (
     background_index,
     blend_mouth,
     feather_mask,
-    mouth_transform,
     render_frames,
 )
 from toolkit.data.database import Database
+from toolkit.data.pose import pose_matrix
 
 
 def _db(images, background, poses):
@@ -50,7 +50,7 @@ def test_rotation_is_counter_clockwise_and_scale_is_background_pixels_per_mouth_
     angle = np.pi / 2  # a quarter turn counter-clockwise: right goes up
     mouth = _dot_mouth(size=21, du=8)  # a dot 8 pixels right of centre
     # the feather mask fades the dot at the rim, so use a hard-edged blend for this check
-    M = mouth_transform((50, 50, 2.0, angle), (21, 21))
+    M = pose_matrix((50, 50, 2.0, angle), (21, 21))
     np.testing.assert_allclose(M @ [10 + 8, 10, 1], [50, 50 - 16], atol=1e-9)
     frame = blend_mouth(bg[0], mouth, (50, 50, 2.0, angle),
                         np.ones((21, 21), np.float32), match_colour=False)

@@ -206,7 +206,7 @@ def test_select_command_prints_runs_and_costs(tmp_path, capsys, monkeypatch):
     params = tmp_path / "p.toml"
     params.write_text("[costs]\nalpha_c = 2.0\n")
     rc = main(["select", "--db", str(path), "--sequence", "seq002", "--features", "pca",
-               "--selector", "viterbi", "--params-file", str(params), "--max-candidates", "8"])
+               "--selector", "viterbi", "--params", str(params), "--max-candidates", "8"])
     out = capsys.readouterr().out
     assert rc == 0
     assert "seq002 (held out)" in out and "alpha_c 2" in out
@@ -214,6 +214,6 @@ def test_select_command_prints_runs_and_costs(tmp_path, capsys, monkeypatch):
     assert "seq002 " not in out.split("\n", 2)[2]  # no run comes from the held-out sequence
     params.write_text("[costs]\np = 1\n")
     rc = main(["select", "--db", str(path), "--sequence", "seq002", "--features", "pca",
-               "--params-file", str(params)])
+               "--params", str(params)])
     err = capsys.readouterr().err
     assert rc == 2 and "p.toml" in err and "p=1" in err

@@ -10,13 +10,13 @@ import pytest
 from toolkit.data.alignment import Alignment
 from toolkit.data.database import load_database
 from toolkit.data.phones import ARPABET, DEFAULT_INVENTORY
+from toolkit.data.pose import pose_matrix
 from toolkit.errors import ConfigError, ToolkitError
 from toolkit.speaker import (
     ARTICULATION_NAMES,
     NEUTRAL,
     make_corpus,
     phone_targets,
-    pose_matrix,
     render_mouth,
     trajectory,
 )
@@ -366,7 +366,7 @@ def test_background_mouth_pose_is_exact(corpus):
     clean, _ = render_clean(np.tile(NEUTRAL, (1, 1)), SIZE)
     F = corpus.background.shape[1]
     for i in (0, 77, 249):
-        m = pose_matrix(corpus.background_mouth[i], SIZE)[0]
+        m = pose_matrix(corpus.background_mouth[i], SIZE)
         warped = cv2.warpAffine(clean[0], m, (F, F), flags=cv2.INTER_LINEAR)
         inside = cv2.warpAffine(np.full((SIZE, SIZE), 255, np.uint8), m, (F, F)) == 255
         lips_bg = (corpus.background[i, ..., 1].astype(float)

@@ -1,4 +1,5 @@
-"""MP4 writing: the video decodes with every frame, and the speech lasts as long as the video."""
+"""Video files: what is written decodes with every frame, the speech lasts as long as the
+video, and reading reports size, rate and damage the same way for every caller."""
 
 from __future__ import annotations
 
@@ -6,7 +7,14 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ToolkitError
-from toolkit.video import read_mp4, video_codec, write_mp4
+from toolkit.video import (
+    VideoError,
+    iter_frames,
+    read_mp4,
+    read_video_info,
+    video_codec,
+    write_mp4,
+)
 
 
 def _ramp(T, h=48, w=64):
@@ -98,3 +106,44 @@ def test_an_existing_file_survives_a_failed_write(tmp_path):
     with pytest.raises(RuntimeError, match="renderer failed"):
         write_mp4(out, broken(), 25)
     assert out.read_bytes() == before
+
+
+def test_video_info_and_frames_read_back_what_was_written(tmp_path):
+    frames = _ramp(11, h=33, w=40)
+    write_mp4(tmp_path / "r.mp4", frames, 30.0, crf=0)
+    info = read_video_info(tmp_path / "r.mp4")
+    assert (info["fps"], info["frames"], info["width"], info["height"]) == (30.0, 11, 40, 34)
+    back = list(iter_frames(tmp_path / "r.mp4"))
+    assert len(back) == 11 and back[0].shape == (34, 40, 3) and back[0].dtype == np.uint8
+    got = np.stack(back)[:, :33, :, 0].astype(float).mean(axis=(1, 2))
+    np.testing.assert_allclose(got, frames[..., 0].mean(axis=(1, 2)), atol=3)
+
+
+def test_unreadable_videos_are_one_line_errors_naming_the_file(tmp_path):
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video at all" * 40)
+    for read in (read_video_info, lambda p: next(iter_frames(p)), read_mp4):
+        with pytest.raises(VideoError, match=r"junk\.mp4: cannot read the video") as e:
+            read(junk)
+        assert "\n" not in str(e.value)
+        with pytest.raises(VideoError, match=r"none\.mp4: no such video file"):
+            read(tmp_path / "none.mp4")
+    wav = tmp_path / "speech.wav"
+    from toolkit.animate.tts import write_wav
+
+    write_wav(wav, np.zeros(2205, np.int16), 22050)
+    with pytest.raises(VideoError, match=r"speech\.wav: the file has no video stream"):
+        read_video_info(wav)
+
+
+def test_a_cut_short_video_stops_at_its_last_whole_frame_or_says_it_is_damaged(tmp_path):
+    write_mp4(tmp_path / "full.mp4", _ramp(30), 25)
+    data = (tmp_path / "full.mp4").read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    try:
+        n = sum(1 for _ in iter_frames(cut))
+    except VideoError as e:
+        assert "cut.mp4" in str(e) and "\n" not in str(e)
+    else:
+        assert n < 30

@@ -1,4 +1,5 @@
-"""Experiment configuration: TOML files (tomllib) checked against the defaults.
+"""Experiment configuration: TOML files (read by tomllib, written by tomli-w) checked against
+the defaults.
 
 ``DEFAULTS`` is the complete default configuration; ``configs/default.toml`` in the
 repository is the same thing written out for people to copy (a test keeps the two equal).
@@ -14,7 +15,10 @@ import copy
 import tomllib
 from pathlib import Path
 
+import tomli_w
+
 from toolkit.errors import ConfigError
+from toolkit.files import read_text
 
 DEFAULTS: dict = {
     "corpus": {
@@ -134,17 +138,23 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
+def read_toml(path: str | Path, what: str = "config file", hint: str = "") -> dict:
+    """The tables of a TOML file, or a one-line :class:`ConfigError` naming the file.
+
+    Missing, unreadable, not UTF-8 and not valid TOML each have their own message.
+    """
+    text = read_text(path, what, ConfigError, hint)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict:
     """The defaults, updated by the TOML file at ``path`` and then by ``overrides``."""
     cfg = copy.deepcopy(DEFAULTS)
     if path is not None:
-        path = Path(path)
-        try:
-            user = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: no such config file") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        user = read_toml(path)
         _check(user, DEFAULTS, (), str(path))
         cfg = _merge(cfg, user)
     if overrides:
@@ -153,32 +163,13 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     return cfg
 
 
-def dumps(cfg: dict) -> str:
-    """Write a config as TOML (the subset used here: tables, scalars, lists of scalars)."""
-    lines: list[str] = []
+def dumps(doc: dict) -> str:
+    """A document (tables, scalars, lists) as TOML text, written by tomli-w.
 
-    def scalar(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        if isinstance(v, list):
-            return "[" + ", ".join(scalar(x) for x in v) + "]"
-        if isinstance(v, float):
-            return repr(v)
-        return str(v)
-
-    def table(d, prefix):
-        flat = {k: v for k, v in d.items() if not isinstance(v, dict)}
-        if prefix and (flat or not d):
-            lines.append(f"[{'.'.join(prefix)}]")
-        for k, v in flat.items():
-            lines.append(f"{k} = {scalar(v)}")
-        if flat:
-            lines.append("")
-        for k, v in d.items():
-            if isinstance(v, dict):
-                table(v, prefix + [k])
-
-    table(cfg, [])
-    return "\n".join(lines).rstrip() + "\n"
+    Keys that are not bare words are quoted and strings are escaped, so that
+    :func:`tomllib.loads` gives ``doc`` back. TOML has no null: a None value is an error.
+    """
+    try:
+        return tomli_w.dumps(doc)
+    except TypeError as e:
+        raise ConfigError(f"cannot write as TOML: {e}") from None

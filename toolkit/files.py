@@ -1,18 +1,70 @@
-"""Atomic writes: a file a user asked for is either the old one or the complete new one."""
+"""Files a user asked for: written atomically, read with one-line errors.
+
+A write goes to a temporary file beside the target, which is flushed to disk (``fsync``),
+given the mode a plain ``open()`` would have given the target, and renamed onto it; the
+folder is then flushed too, so that after a crash the path holds either the old file or
+the complete new one, never a half-written one. Reading a text file a user wrote (a config,
+a parameter file) fails with one line naming the file when it is missing or not UTF-8.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
+
+from toolkit.errors import ToolkitError
+
+
+def umask() -> int:
+    """The process's file-creation mask (read without changing it where the OS allows)."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)  # elsewhere the only way to read it is to set it and set it back
+    os.umask(mask)
+    return mask
+
+
+def open_mode(path: str | os.PathLike) -> int:
+    """The permission bits ``open(path, "w")`` would leave ``path`` with.
+
+    An existing file keeps its mode; a new one gets ``0o666 & ~umask``.
+    """
+    try:
+        return stat.S_IMODE(os.stat(path).st_mode)
+    except (FileNotFoundError, NotADirectoryError):
+        return 0o666 & ~umask()
+
+
+def _fsync(path: str | os.PathLike, directory: bool = False) -> None:
+    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        if directory:  # some systems (Windows) cannot open a folder; the rename still stands
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError:
+        if not directory:  # a few file systems refuse fsync on a folder, never on a file
+            raise
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left exactly as it was.
+    The finished temporary file is given the mode of :func:`open_mode` and flushed to disk
+    before the rename, and the folder after it. On any exception the temporary file is
+    removed and ``path`` is left exactly as it was.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -23,11 +75,14 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     tmp = Path(tmp)
     try:
         yield tmp
+        os.chmod(tmp, open_mode(path))  # mkstemp made it 0600
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    _fsync(path.parent, directory=True)
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -40,3 +95,38 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
+
+
+def read_text(path: str | os.PathLike, what: str, error: type[ToolkitError] = ToolkitError,
+              hint: str = "") -> str:
+    """The UTF-8 text of a file a user wrote, or one line saying why it cannot be read.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file is, for the message (e.g. ``"config file"``).
+    error : ToolkitError subclass
+        The exception to raise.
+    hint : str
+        Appended to the message of a missing file (e.g. how to make one).
+
+    Raises
+    ------
+    error
+        ``PATH: no such WHAT``, ``PATH: cannot read the WHAT: REASON`` or ``PATH: the WHAT
+        is not UTF-8 text (byte 0x.. at offset N); save it as UTF-8``.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}" + (f"; {hint}" if hint else "")) from None
+    except OSError as e:
+        raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+    bom = 3 if data.startswith(b"\xef\xbb\xbf") else 0  # some editors start UTF-8 with one
+    try:
+        return data[bom:].decode("utf-8")
+    except UnicodeDecodeError as e:
+        at = bom + e.start
+        raise error(f"{path}: the {what} is not UTF-8 text (byte 0x{data[at]:02x} at "
+                    f"offset {at}); save it as UTF-8") from None

@@ -1,4 +1,9 @@
-"""MP4 files: write rendered frames with their speech (H.264 + AAC, in sync) and read them back.
+"""Video files: every read and write of video in the toolkit goes through this module.
+
+Reading (:func:`read_video_info`, :func:`iter_frames`, :func:`read_mp4`) takes any container
+and codec FFmpeg knows; an unreadable file is a one-line :class:`VideoError` naming it.
+Writing (:func:`write_mp4`) makes an MP4 of rendered frames with their speech (H.264 + AAC,
+in sync), atomically.
 
 PyAV ships FFmpeg's libraries, so no system FFmpeg is needed. The video is H.264 (the
 ``libx264`` encoder when PyAV's FFmpeg has it, else FFmpeg's other H.264 encoders, else
@@ -15,6 +20,7 @@ renamed into place.
 from __future__ import annotations
 
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 
@@ -24,6 +30,124 @@ from toolkit.files import atomic_path
 #: Sample rate of the AAC track.
 AUDIO_RATE = 48000
 _H264 = ("libx264", "h264", "libopenh264")
+
+
+class VideoError(ToolkitError):
+    """A video file cannot be read (missing, not a video, damaged) or frames cannot be written."""
+
+
+# ------------------------------------------------------------------------------------------
+# Reading
+# ------------------------------------------------------------------------------------------
+def _open(path):
+    """An open PyAV container with a video stream, or a :class:`VideoError`."""
+    import av
+
+    if not Path(path).is_file():
+        raise VideoError(f"{path}: no such video file")
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, ValueError) as e:
+        raise VideoError(f"{path}: cannot read the video (not a video file, or a format or "
+                         f"codec FFmpeg does not know): {e}") from None
+    if not container.streams.video:
+        container.close()
+        raise VideoError(f"{path}: the file has no video stream")
+    return container
+
+
+def read_video_info(path) -> dict:
+    """Frame rate, frame count and frame size of a video file.
+
+    Returns
+    -------
+    dict
+        ``fps`` (float), ``frames`` (int; counted from the packets when the container does
+        not say), ``width``, ``height``, ``codec``.
+    """
+    import av
+
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        if not rate or float(rate) <= 0:
+            raise VideoError(f"{path}: the video stream does not state a frame rate")
+        frames = int(stream.frames or 0)
+        if frames <= 0:
+            try:
+                frames = sum(1 for p in container.demux(stream) if p.size)
+            except av.error.FFmpegError as e:
+                raise VideoError(f"{path}: cannot read the video: {e}") from None
+        return {"fps": float(rate), "frames": frames, "width": stream.codec_context.width,
+                "height": stream.codec_context.height, "codec": stream.codec_context.name}
+    finally:
+        container.close()
+
+
+def _decoded(path):
+    """Yield the PyAV frames of the video stream; a decoding error is a :class:`VideoError`."""
+    import av
+
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        try:
+            yield from container.decode(stream)
+        except av.error.FFmpegError as e:
+            raise VideoError(f"{path}: the video is damaged, decoding stopped: {e}") from None
+    finally:
+        container.close()
+
+
+def iter_frames(path):
+    """Yield every frame of a video as an RGB uint8 array of shape (H, W, 3)."""
+    for frame in _decoded(path):
+        yield frame.to_ndarray(format="rgb24")
+
+
+def read_mp4(path, with_frames: bool = True) -> dict:
+    """Decode a video file, with its audio, back into arrays (for tests and for looking at
+    results).
+
+    Returns
+    -------
+    dict
+        ``frames`` ndarray (T, H, W, 3) uint8 (None if ``with_frames`` is False), ``n_frames``,
+        ``fps``, ``video_codec``, ``audio`` ndarray (n_samples,) float32 or None,
+        ``sample_rate``, ``audio_start`` (seconds), ``duration`` (seconds of video).
+    """
+    out = {"frames": None, "audio": None, "sample_rate": None, "audio_start": None}
+    with _open(path) as container:
+        vs = container.streams.video[0]
+        out["fps"] = float(vs.average_rate or vs.guessed_rate)
+        out["video_codec"] = vs.codec_context.name
+    if with_frames:
+        frames = list(iter_frames(path))
+        out["n_frames"] = len(frames)
+        out["frames"] = np.stack(frames) if frames else None
+    else:
+        out["n_frames"] = sum(1 for _ in _decoded(path))
+    with _open(path) as container:
+        if container.streams.audio:
+            a_s = container.streams.audio[0]
+            chunks, first = [], None
+            for f in container.decode(a_s):
+                if first is None and f.pts is not None:
+                    first = float(f.pts * f.time_base)
+                # FFmpeg's AAC decoder gives planar float: one row per channel
+                chunks.append(f.to_ndarray().reshape(-1, f.samples).mean(axis=0))
+            out["audio"] = np.concatenate(chunks).astype(np.float32) if chunks else None
+            out["sample_rate"] = a_s.codec_context.sample_rate
+            out["audio_start"] = first
+    out["duration"] = out["n_frames"] / out["fps"]
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Writing
+# ------------------------------------------------------------------------------------------
 
 
 def video_codec() -> str:
@@ -42,7 +166,7 @@ def video_codec() -> str:
 def _fps_fraction(fps) -> Fraction:
     f = float(fps)
     if not (f > 0 and np.isfinite(f)):
-        raise ToolkitError(f"frame rate must be a positive number, got {fps}")
+        raise VideoError(f"frame rate must be a positive number, got {fps}")
     return Fraction(f).limit_denominator(1001)
 
 
@@ -59,7 +183,7 @@ def _audio_frames(audio, sample_rate):
 
     a = np.asarray(audio)
     if a.ndim != 1:
-        raise ToolkitError(f"audio must be mono, shape (n_samples,), got {a.shape}")
+        raise VideoError(f"audio must be mono, shape (n_samples,), got {a.shape}")
     if a.dtype.kind in "iu":
         a = a.astype(np.float32) / 32768.0
     a = np.ascontiguousarray(a.astype(np.float32)[None, :])
@@ -101,7 +225,7 @@ def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
 
     rate = _fps_fraction(fps)
     if audio is not None and not sample_rate:
-        raise ToolkitError("audio given without its sample_rate")
+        raise VideoError("audio given without its sample_rate")
     codec = video_codec()
     n = 0
     info = {"fps": float(fps), "video_codec": codec, "audio_codec": None,
@@ -122,7 +246,7 @@ def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
             for frame in frames:
                 frame = np.asarray(frame)
                 if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-                    raise ToolkitError(f"video frames must be uint8 (H, W, 3), got "
+                    raise VideoError(f"video frames must be uint8 (H, W, 3), got "
                                        f"{frame.dtype} {frame.shape}")
                 frame = _even(frame)
                 if n == 0:
@@ -137,7 +261,7 @@ def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
                 if progress is not None:
                     progress(n)
             if n == 0:
-                raise ToolkitError(f"no video frames to write to {path}")
+                raise VideoError(f"no video frames to write to {path}")
             for packet in vs.encode(None):
                 container.mux(packet)
             if astream is not None:
@@ -153,41 +277,3 @@ def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
     info["frames"] = n
     info["duration"] = n / float(rate)
     return info
-
-
-def read_mp4(path, with_frames: bool = True) -> dict:
-    """Decode an MP4 file back into arrays (for tests and for looking at results).
-
-    Returns
-    -------
-    dict
-        ``frames`` ndarray (T, H, W, 3) uint8 (None if ``with_frames`` is False), ``n_frames``,
-        ``fps``, ``video_codec``, ``audio`` ndarray (n_samples,) float32 or None,
-        ``sample_rate``, ``audio_start`` (seconds), ``duration`` (seconds of video).
-    """
-    import av
-
-    out = {"frames": None, "audio": None, "sample_rate": None, "audio_start": None}
-    with av.open(str(path)) as container:
-        vs = container.streams.video[0]
-        out["fps"] = float(vs.average_rate or vs.guessed_rate)
-        out["video_codec"] = vs.codec_context.name
-        frames = [f.to_ndarray(format="rgb24") if with_frames else None
-                  for f in container.decode(vs)]
-        out["n_frames"] = len(frames)
-        if with_frames:
-            out["frames"] = np.stack(frames) if frames else None
-    with av.open(str(path)) as container:
-        if container.streams.audio:
-            a_s = container.streams.audio[0]
-            chunks, first = [], None
-            for f in container.decode(a_s):
-                if first is None and f.pts is not None:
-                    first = float(f.pts * f.time_base)
-                # FFmpeg's AAC decoder gives planar float: one row per channel
-                chunks.append(f.to_ndarray().reshape(-1, f.samples).mean(axis=0))
-            out["audio"] = np.concatenate(chunks).astype(np.float32) if chunks else None
-            out["sample_rate"] = a_s.codec_context.sample_rate
-            out["audio_start"] = first
-    out["duration"] = out["n_frames"] / out["fps"]
-    return out

@@ -22,7 +22,7 @@ def video(tmp_path_factory):
     from skimage import data
 
     from toolkit.data.alignment import Alignment
-    from toolkit.ingest.pipeline import write_video
+    from toolkit.video import write_mp4
 
     d = tmp_path_factory.mktemp("bench_ingest")
     img = data.astronaut()
@@ -39,7 +39,7 @@ def video(tmp_path_factory):
             p = m @ [x, y, 1.0]
             vals += [f"{p[0]:.3f}", f"{p[1]:.3f}"]
         rows.append(f"{i}," + ",".join(vals))
-    write_video(d / "bench.mp4", frames, FPS)
+    write_mp4(d / "bench.mp4", frames, FPS, crf=12)
     (d / "bench.csv").write_text("\n".join(rows) + "\n")
     edges = np.linspace(0, N / FPS, 11)
     (d / "bench.TextGrid").write_text(

@@ -18,51 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import ConfigError, ToolkitError
+from toolkit.errors import ToolkitError
+from toolkit.selection.params import load_params
 
 #: Frames shown in the PNG strip (spread evenly over the utterance).
 STRIP_FRAMES = 12
-
-
-def load_params(params):
-    """Cost parameters from None, a :class:`~toolkit.selection.costs.CostParams`, a dict or a TOML file.
-
-    A TOML file may hold the parameters at its top level or in a ``[costs]`` table (what
-    ``toolkit train`` writes); keys that are not cost parameters are ignored only outside
-    that table.
-    """
-    from toolkit.selection.costs import CostParams
-
-    if params is None:
-        return CostParams()
-    if isinstance(params, CostParams):
-        return params
-    if isinstance(params, dict):
-        return CostParams.from_dict(params)
-    import tomllib
-
-    path = Path(params)
-    if not path.exists():
-        raise ConfigError(f"{path}: no such parameter file; train one with `toolkit train` "
-                          "or leave out --params for the published defaults")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    table = doc.get("costs", None)
-    if table is None:
-        keys = set(CostParams.keys())
-        table = {k: v for k, v in doc.items() if k in keys}
-        if not table:
-            raise ConfigError(f"{path}: no cost parameters found (expected a [costs] table "
-                              f"or top-level keys among {', '.join(sorted(keys))})")
-    table = dict(table)
-    if table.get("max_candidates", None) == 0:
-        table["max_candidates"] = None
-    try:
-        return CostParams.from_dict(table)
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
 
 
 def _open_db(db):

@@ -1,27 +1,26 @@
 """Rendering: put selected mouth samples back into the face of a background sequence.
 
 Each selected normalised mouth image is warped with the similarity transform stored for the
-background frame it goes into (``db.background_mouth``: centre ``cx, cy`` in background
-pixels, ``scale`` background pixels per normalised-mouth pixel, ``angle`` in radians counter-
-clockwise as seen on screen) and blended in through a feathered elliptical alpha mask
-(SYSTEM.md section 2, step 5). The mask is 1 over the lips and falls smoothly to 0 before the
-edge of the mouth image, so the rectangle of the sample never shows; its size comes from the
-database's largest mouths (:func:`database_mask`), so that it leaves out the nostrils, which
-would ghost with the samples' residual pose jitter. Before blending, the
-mouth's colour is shifted so that its mean under the mask's border ring matches the
+background frame it goes into (``db.background_mouth``, the pose of :mod:`toolkit.data.pose`:
+centre ``cx, cy`` in background pixels, ``scale`` background pixels per normalised-mouth
+pixel, ``angle`` in radians counter-clockwise as seen on screen) and blended in through a
+feathered elliptical alpha mask (SYSTEM.md section 2, step 5). The mask is 1 over the lips
+and falls smoothly to 0 before the edge of the mouth image, so the rectangle of the sample
+never shows; its size comes from the database's largest mouths (:func:`database_mask`), so
+that it leaves out the nostrils, which would ghost with the samples' residual pose jitter.
+Before blending, the mouth's colour is shifted so that its mean under the mask's border ring matches the
 background's there, which hides the illumination difference between the recording a sample
 came from and the background.
 
 An utterance longer than the background sequence ping-pongs over it (frames ``0 .. m-1``, then
 ``m-2 .. 1``, then again), so head motion never jumps the way a plain loop would.
-
-The normalised mouth image's centre is its pixel-index centre ``((w - 1) / 2, (h - 1) / 2)``,
-which the transform sends to ``(cx, cy)``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from toolkit.data.pose import pose_matrix
 
 #: Default width of the soft edge, as a fraction of the ellipse radius.
 FEATHER = 0.35
@@ -128,28 +127,6 @@ def database_mask(db, feather: float = FEATHER, margin: float | None = None) -> 
     return feather_mask(h, w, feather, centre=(cx, cy), radii=(rx, ry))
 
 
-def mouth_transform(pose, mouth_shape) -> np.ndarray:
-    """The 2x3 affine matrix sending normalised-mouth pixels to background pixels.
-
-    Parameters
-    ----------
-    pose : array of 4 floats
-        ``cx, cy, scale, angle`` (angle in radians, counter-clockwise on screen).
-    mouth_shape : (h, w)
-
-    Returns
-    -------
-    ndarray of shape (2, 3), float64
-    """
-    cx, cy, s, a = (float(x) for x in pose)
-    h, w = mouth_shape[:2]
-    c, sn = s * np.cos(a), s * np.sin(a)
-    # image y points down, so a counter-clockwise turn on screen is [[c, s], [-s, c]]
-    lin = np.array([[c, sn], [-sn, c]])
-    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-    return np.hstack([lin, (np.array([cx, cy]) - lin @ centre)[:, None]])
-
-
 def _default_background(db):
     """A plain face-coloured canvas, for databases without a background sequence."""
     h, w = db.image_shape[:2]
@@ -182,7 +159,7 @@ def blend_mouth(frame, mouth, pose, mask, match_colour: bool = True) -> np.ndarr
     out = frame.copy()
     H, W = frame.shape[:2]
     h, w = mouth.shape[:2]
-    M = mouth_transform(pose, (h, w))
+    M = pose_matrix(pose, (h, w))
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float)
     pts = corners @ M.T
     x0 = max(int(np.floor(pts[:, 0].min())) - 1, 0)

@@ -1,5 +1,7 @@
 """`toolkit animate`: text to a talking-head video (MP4 with speech), optionally a PNG strip."""
 
+from toolkit.commands._common import add_params_argument
+
 ORDER = 80
 
 
@@ -16,9 +18,7 @@ def register(sub):
                    help="mouth database (.h5); default: the built-in speaker (cached)")
     p.add_argument("--features", default="lle", help="feature space plugin (default lle)")
     p.add_argument("--selector", default="viterbi", help="selector plugin (default viterbi)")
-    p.add_argument("--params", default=None,
-                   help="cost parameters (TOML, e.g. written by `toolkit train`); default: "
-                   "the published values")
+    add_params_argument(p)
     p.add_argument("--strip", default=None,
                    help="also write a PNG strip of frames labelled with frame number and "
                    "phonetic context")

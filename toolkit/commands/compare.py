@@ -1,5 +1,7 @@
 """`toolkit compare`: score every feature space x selector on held-out recorded sequences."""
 
+from toolkit.commands._common import add_params_argument
+
 ORDER = 50
 
 
@@ -15,7 +17,7 @@ def register(sub):
     p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
     p.add_argument("--out", help="output folder (default: reports/compare-YYYYmmdd-HHMMSS)")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config; -1: all)")
-    p.add_argument("--params", help="trained parameters (a trained.toml from `toolkit train`)")
+    add_params_argument(p)
     p.add_argument("--seed", type=int, help="seed of the split and the statistics")
     p.add_argument("--allow-own", action="store_true",
                    help="sanity check: let each test sequence's own frames be candidates")
@@ -39,16 +41,6 @@ def overrides_from_args(args) -> dict:
     return ov
 
 
-def load_params_file(path) -> dict:
-    """The cost parameters of a trained.toml as a config ``[costs]`` table."""
-    from toolkit.animate.pipeline import load_params
-
-    costs = load_params(path).to_dict()
-    if costs["max_candidates"] is None:
-        costs["max_candidates"] = 0  # TOML has no null: 0 means no cap
-    return costs
-
-
 def run(args):
     import time
     from pathlib import Path
@@ -57,10 +49,11 @@ def run(args):
     from toolkit.evaluation.compare import run_compare
     from toolkit.evaluation.results import write_results
     from toolkit.report.compare import render_report, terminal_table
+    from toolkit.selection.params import costs_table, load_params
 
     ov = overrides_from_args(args)
     if args.params:
-        ov["costs"] = load_params_file(args.params)
+        ov["costs"] = costs_table(load_params(args.params))
     cfg = load_config(args.config, ov)
     out = Path(args.out or f"reports/compare-{time.strftime('%Y%m%d-%H%M%S')}")
     res = run_compare(cfg, allow_own=args.allow_own)

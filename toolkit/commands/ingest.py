@@ -44,7 +44,7 @@ def register(sub):
 def run(args):
     import json
 
-    from toolkit.ingest.landmarks import MIN_CONFIDENCE
+    from toolkit.ingest.points import MIN_CONFIDENCE
     from toolkit.ingest.pipeline import ingest
     from toolkit.ingest.pose import IOD_FRACTION
 

@@ -1,5 +1,7 @@
 """`toolkit select`: re-synthesise one recorded sequence (held out) and show the chosen path."""
 
+from toolkit.commands._common import add_params_argument
+
 ORDER = 50
 
 
@@ -13,40 +15,13 @@ def register(sub):
     p.add_argument("--sequence", required=True, help="sequence name or number to re-synthesise")
     p.add_argument("--features", default="lle", help="feature space plugin (default lle)")
     p.add_argument("--selector", default="viterbi", help="selector plugin (default viterbi)")
-    p.add_argument("--params-file", default=None,
-                   help="TOML file with cost parameters (top level or a [costs] table)")
+    add_params_argument(p)
     p.add_argument("--max-candidates", type=int, default=None,
                    help="keep the K candidates per target with the lowest target cost "
                    "(0: all)")
     p.add_argument("--allow-own", action="store_true",
                    help="let the sequence supply its own frames (a sanity check only)")
     p.set_defaults(func=run)
-
-
-def load_cost_params(path, max_candidates=None):
-    """CostParams from a TOML file (top level or ``[costs]``), plus a --max-candidates override."""
-    import tomllib
-
-    from toolkit.errors import ConfigError
-    from toolkit.selection.costs import CostParams
-
-    d = {}
-    if path:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except OSError as e:
-            raise ConfigError(f"{path}: cannot read the cost parameters: {e.strerror}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
-        d = dict(data.get("costs", data))
-        try:
-            CostParams.from_dict(d)
-        except ConfigError as e:
-            raise ConfigError(f"{path}: {e}") from None
-    if max_candidates is not None:
-        d["max_candidates"] = max_candidates
-    return CostParams.from_dict(d)
 
 
 def format_path(db, path, phones_per_run: int = 8) -> str:
@@ -96,8 +71,11 @@ def run(args):
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
     from toolkit.selection import synthesise
+    from toolkit.selection.params import load_params
 
-    params = load_cost_params(args.params_file, args.max_candidates)
+    params = load_params(args.params)
+    if args.max_candidates is not None:
+        params = params.replace(max_candidates=args.max_candidates)
     sel = get_selector(args.selector)()  # an unknown name fails before any work
     db = load_database(args.db)
     os_ = db.sequence_id(args.sequence)

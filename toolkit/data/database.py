@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -324,53 +325,73 @@ class Database:
                                 "`toolkit corpus make --out PATH` or `toolkit ingest`")
         if not h5py.is_hdf5(path):
             raise DatabaseError(f"{path}: not an HDF5 file, so not a toolkit mouth database")
-        with h5py.File(path, "r") as f:
-            schema = f.attrs.get("schema")
-            if schema != SCHEMA:
-                raise DatabaseError(
-                    f"{path}: HDF5 file without the '{SCHEMA}' schema attribute "
-                    f"(found {schema!r}); it was not written by this toolkit"
-                )
-            version = int(f.attrs.get("schema_version", -1))
-            if version != SCHEMA_VERSION:
-                raise DatabaseError(
-                    f"{path}: schema version {version}, but this toolkit reads version "
-                    f"{SCHEMA_VERSION}; rebuild the database with this version"
-                )
-            for key in REQUIRED:
-                if key not in f:
-                    raise DatabaseError(f"{path}: missing dataset '/{key}'")
-            for key in ("fps", "phone_inventory"):
-                if key not in f.attrs:
-                    raise DatabaseError(f"{path}: missing root attribute '{key}'")
-            segments = None
-            if "alignment" in f:
-                segments = {k: f["alignment"][k][()] for k in ("os", "start", "end", "phone")}
-            bg = bgm = None
-            if "background" in f:
-                bg = f["background/frames"][()]
-                bgm = f["background/mouth"][()]
-            art, art_names = None, ()
-            if "articulation" in f:
-                art = f["articulation"][()]
-                art_names = tuple(json.loads(f["articulation"].attrs.get("names", "[]")))
-            names = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/name"][()]]
-            texts = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/text"][()]]
-            try:
-                return cls(
-                    images=f["images"][()], os=f["os"][()], fn=f["fn"][()],
-                    phone=f["phone"][()], geometry=f["geometry"][()],
-                    fps=float(f.attrs["fps"]),
-                    inventory=tuple(json.loads(f.attrs["phone_inventory"])),
-                    sequence_names=names, sequence_texts=texts,
-                    provenance=json.loads(f.attrs.get("provenance", "{}")),
-                    articulation=art, articulation_names=art_names,
-                    background=bg, background_mouth=bgm, segments=segments, path=str(path),
-                )
-            except DatabaseError:
-                raise
-            except (ValueError, TypeError) as e:
-                raise DatabaseError(f"{path}: malformed database: {e}") from None
+        try:
+            with h5py.File(path, "r") as f:
+                return cls._read(f, path)
+        except PermissionError as e:
+            raise DatabaseError(f"{path}: cannot read the database file: {e.strerror}") from None
+        except OSError as e:
+            # h5py reports a file cut short, or the holes of a partial copy, as OSError
+            raise DatabaseError(
+                f"{path}: the database file is truncated or damaged ({_h5_reason(e)}); copy "
+                "it again or rebuild it"
+            ) from None
+        except (ValueError, TypeError) as e:
+            raise DatabaseError(f"{path}: malformed database: {e}") from None
+
+    @classmethod
+    def _read(cls, f, path) -> "Database":
+        """The database in the open HDF5 file ``f``, checked (see :meth:`load`)."""
+        schema = f.attrs.get("schema")
+        if schema != SCHEMA:
+            raise DatabaseError(
+                f"{path}: HDF5 file without the '{SCHEMA}' schema attribute "
+                f"(found {schema!r}); it was not written by this toolkit"
+            )
+        version = int(f.attrs.get("schema_version", -1))
+        if version != SCHEMA_VERSION:
+            raise DatabaseError(
+                f"{path}: schema version {version}, but this toolkit reads version "
+                f"{SCHEMA_VERSION}; rebuild the database with this version"
+            )
+        for key in REQUIRED:
+            if key not in f:
+                raise DatabaseError(f"{path}: missing dataset '/{key}'")
+        for key in ("fps", "phone_inventory"):
+            if key not in f.attrs:
+                raise DatabaseError(f"{path}: missing root attribute '{key}'")
+        segments = None
+        if "alignment" in f:
+            segments = {k: f["alignment"][k][()] for k in ("os", "start", "end", "phone")}
+        bg = bgm = None
+        if "background" in f:
+            bg = f["background/frames"][()]
+            bgm = f["background/mouth"][()]
+        art, art_names = None, ()
+        if "articulation" in f:
+            art = f["articulation"][()]
+            art_names = tuple(json.loads(f["articulation"].attrs.get("names", "[]")))
+        names = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/name"][()]]
+        texts = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/text"][()]]
+        return cls(
+            images=f["images"][()], os=f["os"][()], fn=f["fn"][()],
+            phone=f["phone"][()], geometry=f["geometry"][()],
+            fps=float(f.attrs["fps"]),
+            inventory=tuple(json.loads(f.attrs["phone_inventory"])),
+            sequence_names=names, sequence_texts=texts,
+            provenance=json.loads(f.attrs.get("provenance", "{}")),
+            articulation=art, articulation_names=art_names,
+            background=bg, background_mouth=bgm, segments=segments, path=str(path),
+        )
+
+
+def _h5_reason(e: OSError) -> str:
+    """h5py's reason for an OSError on one line; a cut-short file says how much is there."""
+    text = " ".join(str(e).split())
+    cut = re.search(r"truncated file: eof = (\d+).*stored_eof = (\d+)", text)
+    if cut:
+        return f"{int(cut[1])} of its {int(cut[2])} bytes are there"
+    return text.split(", name = ")[0] or type(e).__name__
 
 
 def load_database(path) -> Database:

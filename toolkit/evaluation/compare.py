@@ -21,7 +21,6 @@ import numpy as np
 from toolkit.evaluation.figures import illustrations
 from toolkit.evaluation.metrics import METRICS
 from toolkit.evaluation.protocol import (
-    cost_params,
     light_database,
     open_database,
     score_path,
@@ -38,6 +37,7 @@ from toolkit.evaluation.stats import bootstrap_ci, pairwise_tests
 from toolkit.features import fit_feature_space
 from toolkit.progress import progress as bar
 from toolkit.registry import get_feature_extractor, get_selector
+from toolkit.selection.params import load_params
 
 
 def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool = False,
@@ -65,7 +65,7 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         get_feature_extractor(n)
     for n in selector_names:
         get_selector(n)
-    params = cost_params(cfg["costs"])
+    params = load_params(cfg["costs"])
     if db is None:
         db = open_database(cfg)
     test_os = split_sequences(db, cfg["split"]["test_fraction"], cfg["split"]["seed"],

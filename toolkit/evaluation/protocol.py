@@ -20,7 +20,7 @@ from toolkit.data.database import load_database
 from toolkit.errors import ConfigError
 from toolkit.evaluation.metrics import sequence_metrics
 from toolkit.registry import get_selector
-from toolkit.selection import CostParams, synthesise
+from toolkit.selection import synthesise
 from toolkit.speaker.builtin import builtin_database
 
 
@@ -44,16 +44,6 @@ def split_sequences(db, fraction: float = 0.1, seed: int = 0, names=()) -> list[
     k = min(n - 1, max(1, int(round(fraction * n))))
     rng = np.random.default_rng(seed)
     return sorted(int(i) for i in rng.choice(n, size=k, replace=False))
-
-
-def cost_params(cfg_costs: dict, overrides: dict | None = None):
-    """CostParams from a config's ``[costs]`` table (``max_candidates = 0`` means no cap)."""
-    d = dict(cfg_costs)
-    if overrides:
-        d.update(overrides)
-    if d.get("max_candidates", None) in (0, None):
-        d["max_candidates"] = None
-    return CostParams.from_dict(d)
 
 
 def light_database(db):

@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.config import dumps
 from toolkit.errors import ConfigError
 from toolkit.evaluation.protocol import (
-    cost_params,
     light_database,
     open_database,
     score_path,
@@ -53,6 +53,7 @@ from toolkit.evaluation.results import (
     environment,
     plugin_versions,
 )
+from toolkit.selection.params import costs_table, load_params
 
 #: Ranges of the optional further search (sampled uniformly; log-uniform for the betas).
 SEARCH_SPACE = {
@@ -195,7 +196,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     lip_sync_error({"height_rmse": 0, "width_rmse": 0, "pixel_rmse": 0}, lip_name)
     jobs = cfg["run"]["jobs"] if jobs is None else jobs
     out_dir = Path(out_dir)
-    base = cost_params(cfg["costs"])
+    base = load_params(cfg["costs"])
     if db is None:
         db = open_database(cfg)
     test_os = split_sequences(db, cfg["split"]["test_fraction"], cfg["split"]["seed"],
@@ -356,19 +357,19 @@ def _choose(evaluated, pareto: bool) -> dict:
 
 
 def trained_toml(res: dict) -> str:
-    """The trained parameters as a TOML file that compare and animate accept (--params)."""
-    from toolkit.config import dumps
+    """The trained parameters as a TOML file that every command's ``--params`` accepts."""
+    def comment(text):  # one comment line, whatever the names hold
+        return "# " + " ".join(str(text).split())
 
-    costs = dict(res["trained_params"])
-    if costs.get("max_candidates") is None:
-        costs["max_candidates"] = 0
     head = [
-        "# Trained unit-selection parameters (toolkit train).",
-        f"# features = {res['features_name']}, selector = {res['selector']}, "
-        f"objective = {res['objective']}, pareto = {res['pareto']}",
-        f"# corpus content hash = {res['corpus']['content_hash']}",
-        f"# chosen ratio alpha_c / alpha_t = {res['chosen']['ratio']:.6g}",
-        "# Use: toolkit compare --params trained.toml / toolkit animate --params trained.toml",
+        comment("Trained unit-selection parameters (toolkit train)."),
+        comment(f"features = {res['features_name']}, selector = {res['selector']}, "
+                f"objective = {res['objective']}, pareto = {res['pareto']}"),
+        comment(f"corpus content hash = {res['corpus']['content_hash']}"),
+        comment(f"chosen ratio alpha_c / alpha_t = {res['chosen']['ratio']:.6g}"),
+        comment("Use: toolkit compare --params trained.toml / toolkit animate --params "
+                "trained.toml / toolkit select --params trained.toml"),
         "",
     ]
+    costs = costs_table(load_params(res["trained_params"]))
     return "\n".join(head) + dumps({"costs": costs})

@@ -1,11 +1,12 @@
 """Build or extend a mouth database from a recorded video and its phone alignment.
 
-:func:`ingest` is `toolkit ingest`: it reads the video (PyAV; the frame rate comes from the
-file), checks that the alignment covers it, gets facial points per frame (an OpenFace 2.0 or
-named-points CSV, or the built-in detector; :mod:`toolkit.ingest.landmarks`), estimates the
-head pose and cuts normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth
-geometry, and writes the :class:`~toolkit.data.database.Database` atomically. Any error leaves an
-existing database file exactly as it was.
+:func:`ingest` is `toolkit ingest`: it reads the video (:mod:`toolkit.video`; the frame rate
+comes from the file), checks that the alignment covers it, gets facial points per frame (an
+OpenFace 2.0 or named-points CSV, :mod:`toolkit.ingest.landmark_files`, or the built-in
+detector and tracker, :mod:`toolkit.ingest.tracker`), estimates the head pose and cuts
+normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth geometry, and writes
+the :class:`~toolkit.data.database.Database` atomically. Any error leaves an existing
+database file exactly as it was.
 
 Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
 summary counts them and the stored ``fn`` keeps the original frame numbers, so a sequence has
@@ -22,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.ingest.landmarks import (
-    MIN_CONFIDENCE,
-    FacePoints,
-    FaceTracker,
-    IngestError,
-    read_landmarks,
-)
+from toolkit import __version__
+from toolkit.data.alignment import read_alignment
+from toolkit.data.database import Database
+from toolkit.data.phones import DEFAULT_INVENTORY
+from toolkit.ingest.landmark_files import read_landmarks
+from toolkit.ingest.points import MIN_CONFIDENCE, FacePoints, IngestError
 from toolkit.ingest.pose import (
     DEFAULT_MOUTH_DROP,
     IOD_FRACTION,
@@ -41,115 +41,14 @@ from toolkit.ingest.pose import (
     usable_background,
     warp_mouth,
 )
+from toolkit.ingest.tracker import FaceTracker
+from toolkit.progress import progress as bar
+from toolkit.video import iter_frames, read_video_info
 
-__all__ = ["ingest", "IngestError", "read_video_info", "iter_frames", "write_video",
-           "FacePoints", "read_landmarks"]
+__all__ = ["ingest", "IngestError"]
 
 #: A frame whose stable points miss the fitted face shape by more than this (in IOD) fails.
 MAX_SHAPE_RESIDUAL = 0.08
-
-
-# --------------------------------------------------------------------------------------
-# Video I/O
-# --------------------------------------------------------------------------------------
-def read_video_info(path) -> dict:
-    """Frame rate, frame count and frame size of a video file.
-
-    Returns
-    -------
-    dict
-        ``fps`` (float), ``frames`` (int; counted from the packets when the container does
-        not say), ``width``, ``height``, ``codec``.
-    """
-    import av
-
-    path = Path(path)
-    container = _open(path)
-    try:
-        stream = container.streams.video[0]
-        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
-        if not rate or float(rate) <= 0:
-            raise IngestError(f"{path}: the video stream does not state a frame rate")
-        frames = int(stream.frames or 0)
-        if frames <= 0:
-            try:
-                frames = sum(1 for p in container.demux(stream) if p.size)
-            except av.error.FFmpegError as e:
-                raise IngestError(f"{path}: cannot read the video: {e}") from None
-        return {"fps": float(rate), "frames": frames, "width": stream.codec_context.width,
-                "height": stream.codec_context.height, "codec": stream.codec_context.name}
-    finally:
-        container.close()
-
-
-def _open(path):
-    import av
-
-    if not Path(path).is_file():
-        raise IngestError(f"{path}: no such video file")
-    try:
-        container = av.open(str(path))
-    except (av.error.FFmpegError, OSError, ValueError) as e:
-        raise IngestError(f"{path}: cannot read the video (not a video file, or a format or "
-                          f"codec FFmpeg does not know): {e}") from None
-    if not container.streams.video:
-        container.close()
-        raise IngestError(f"{path}: the file has no video stream")
-    return container
-
-
-def iter_frames(path):
-    """Yield every frame of a video as an RGB uint8 array of shape (H, W, 3)."""
-    import av
-
-    container = _open(path)
-    try:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        try:
-            for frame in container.decode(stream):
-                yield frame.to_ndarray(format="rgb24")
-        except av.error.FFmpegError as e:
-            raise IngestError(f"{path}: the video is damaged, decoding stopped: {e}") from None
-    finally:
-        container.close()
-
-
-def write_video(path, frames, fps: float, crf: int = 12) -> Path:
-    """Write RGB frames as an H.264 MP4 (yuv420p; odd sizes are padded by one pixel).
-
-    Parameters
-    ----------
-    path : str or Path
-    frames : iterable of uint8 ndarray of shape (H, W, 3)
-    fps : float
-    crf : int
-        x264 quality (0 lossless luma, 12 visually lossless, 23 the x264 default).
-    """
-    import fractions
-
-    import av
-
-    path = Path(path)
-    rate = fractions.Fraction(fps).limit_denominator(1001)
-    with av.open(str(path), "w") as out:
-        stream = None
-        for img in frames:
-            img = np.ascontiguousarray(img, np.uint8)
-            h, w = img.shape[:2]
-            if h % 2 or w % 2:
-                img = np.pad(img, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-            if stream is None:
-                stream = out.add_stream("libx264", rate=rate)
-                stream.width, stream.height = img.shape[1], img.shape[0]
-                stream.pix_fmt = "yuv420p"
-                stream.options = {"crf": str(crf), "preset": "fast"}
-            for pkt in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                out.mux(pkt)
-        if stream is not None:
-            for pkt in stream.encode():
-                out.mux(pkt)
-    return path
 
 
 # --------------------------------------------------------------------------------------
@@ -215,16 +114,12 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     Raises
     ------
     IngestError
-        Unreadable video, alignment not covering the video (more than one frame off),
-        landmarks of another length or without the needed columns, an append that does not
-        fit the database, no usable face. ``AlignmentError`` / ``DatabaseError`` for a
-        malformed alignment or database file. The database file is untouched in every case.
+        Alignment not covering the video (more than one frame off), landmarks of another
+        length or without the needed columns, an append that does not fit the database, no
+        usable face. ``VideoError`` for an unreadable video, ``AlignmentError`` /
+        ``DatabaseError`` for a malformed alignment or database file. The database file is
+        untouched in every case.
     """
-    from toolkit import __version__
-    from toolkit.data.alignment import read_alignment
-    from toolkit.data.database import Database
-    from toolkit.data.phones import DEFAULT_INVENTORY
-    from toolkit.progress import progress as bar
 
     video, alignment, db_path = Path(video), Path(alignment), Path(db_path)
     warnings = []
@@ -471,8 +366,6 @@ def _file_info(path) -> dict:
 def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
     """The old database plus one sequence (a new Database; ``old`` is not changed)."""
     import cv2
-
-    from toolkit.data.database import Database
 
     n_new = len(new["os"])
     art = None

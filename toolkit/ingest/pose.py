@@ -20,15 +20,10 @@ The job of this module is geometry only (arrays in, arrays out, no I/O):
    failed frames and smoothed with a Gaussian over time, so that landmark noise does not make
    the crops jitter.
 
-A pose is stored as the row ``(cx, cy, scale, angle)`` of ``Database.background_mouth``: the
-mouth centre in image pixels, image pixels per normalised-mouth pixel, and the rotation of the
-mouth image in the frame in radians, counter-clockwise *as seen on the screen* (the sense of
-``cv2.getRotationMatrix2D``). Normalised pixel ``(u, v)`` lands at image point::
-
-    x = cx + scale * ( cos(angle) * (u - u0) + sin(angle) * (v - v0))
-    y = cy + scale * (-sin(angle) * (u - u0) + cos(angle) * (v - v0))
-
-which is exactly the inverse of the normalisation, so a renderer can put a mouth back.
+A pose is stored as the row ``(cx, cy, scale, angle)`` of ``Database.background_mouth``
+(:mod:`toolkit.data.pose` defines it and maps points and pixels with it); the mouth images
+are cut out with the inverse of :func:`toolkit.data.pose.pose_matrix`, so a renderer that
+pastes them back with it puts every mouth where it came from.
 
 Points are handled as complex numbers ``x + 1j * y`` (image coordinates, y down): a similarity
 transform is then ``z -> c * z + t`` with complex ``c``.
@@ -37,6 +32,8 @@ transform is then ``z -> c * z + t`` with complex ``c``.
 from __future__ import annotations
 
 import numpy as np
+
+from toolkit.data.pose import pose_matrix, to_normalised
 
 #: Default mouth-image pixels per inter-ocular distance, as a fraction of the image size:
 #: a 64-pixel crop spans 1.43 IOD, which holds the lips (about 0.8-0.9 IOD wide), the
@@ -169,31 +166,6 @@ def mouth_poses(c, t, mouth, size: int, iod_fraction: float = IOD_FRACTION):
     d = iod_fraction * size
     centre = c * mouth + t
     return np.stack([centre.real, centre.imag, np.abs(c) / d, -np.angle(c)], axis=1)
-
-
-def pose_matrix(pose, size: int):
-    """2x3 affine matrix mapping normalised-mouth pixels to image pixels for one pose row."""
-    cx, cy, s, a = (float(v) for v in pose)
-    u0 = (size - 1) / 2.0
-    ca, sa = s * np.cos(a), s * np.sin(a)
-    # Columns: image position of a unit step in u and in v (see the module docstring).
-    return np.array([[ca, sa, cx - ca * u0 - sa * u0],
-                     [-sa, ca, cy + sa * u0 - ca * u0]])
-
-
-def to_normalised(z, pose, size: int):
-    """Image points (complex, any shape) -> normalised-mouth pixel coordinates (complex)."""
-    cx, cy, s, a = (float(v) for v in pose)
-    u0 = (size - 1) / 2.0
-    # image = centre + s * exp(-i a) * (n - n0)  (screen-CCW angle is -arg in y-down coords)
-    return (np.asarray(z) - complex(cx, cy)) / (s * np.exp(-1j * a)) + complex(u0, u0)
-
-
-def to_image(n, pose, size: int):
-    """Normalised-mouth pixel coordinates (complex) -> image points (complex)."""
-    cx, cy, s, a = (float(v) for v in pose)
-    u0 = (size - 1) / 2.0
-    return complex(cx, cy) + s * np.exp(-1j * a) * (np.asarray(n) - complex(u0, u0))
 
 
 def smooth_poses(poses, known, sigma: float = 1.0):

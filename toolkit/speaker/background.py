@@ -3,8 +3,8 @@
 The renderer of animations pastes selected mouth samples into these frames. The face is drawn
 with the same polygon painter as the mouths; its mouth region shows the neutral closed mouth,
 drawn from the very mouth model of the samples through the stored similarity pose, so a
-mouth sample warped with ``background_mouth[i]`` (see :func:`toolkit.speaker.render.
-pose_matrix`) lands exactly on the face's own mouth.
+mouth sample warped with ``background_mouth[i]`` (see :func:`toolkit.data.pose.pose_matrix`)
+lands exactly on the face's own mouth.
 
 Layout, in units of the frame size ``F = 4 * size``: the mouth image (``0.4 F`` across, so a
 base scale of 1.6 background pixels per mouth pixel) is centred at ``(0.5, 0.66)``; the head
@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit.data.pose import pose_matrix
 from toolkit.speaker.articulation import NEUTRAL
-from toolkit.speaker.render import SKIN, mouth_layers, paint, pose_matrix
+from toolkit.speaker.render import SKIN, mouth_layers, paint
 
 MOUTH_CENTRE = (0.5, 0.66)
 PIVOT = (0.5, 0.62)
@@ -152,7 +153,7 @@ def render_background(n_frames: int, size: int, fps: float, rng):
     frames : ndarray of shape (n_frames, 4*size, 4*size, 3), uint8, RGB
     mouth : ndarray of shape (n_frames, 4), float32
         ``(cx, cy, scale, angle)`` of the normalised mouth image in each frame (see
-        :func:`toolkit.speaker.render.pose_matrix`).
+        :mod:`toolkit.data.pose`).
     """
     import cv2
 

@@ -14,19 +14,17 @@ Drawing is done with OpenCV polygons at ``supersample`` times the output size (w
 of sub-pixel precision), then reduced by area averaging, so edges are anti-aliased and
 geometry is sub-pixel accurate.
 
-Pixel convention (used by ``background_mouth`` and everything that warps mouths): pixel
-``(i, j)`` (column, row) has its centre at ``(x, y) = (i, j)``; a mouth image of size ``S``
-has its centre at ``((S - 1) / 2, (S - 1) / 2)``. A similarity pose ``(cx, cy, scale,
-angle)`` maps a mouth-image point ``p`` to ``(cx, cy) + scale * R(angle) @ (p - centre)``
-with ``R(a) = [[cos a, sin a], [-sin a, cos a]]``: counter-clockwise on screen for
-positive ``a`` (y points down), the convention of ``cv2.getRotationMatrix2D``. The 2x3
-matrix of :func:`pose_matrix` can be given to ``cv2.warpAffine`` directly.
+Pixel convention and poses: those of :mod:`toolkit.data.pose` (pixel ``(i, j)`` has its
+centre at ``(x, y) = (i, j)``; a pose ``(cx, cy, scale, angle)`` places a mouth image in a
+frame through :func:`toolkit.data.pose.pose_matrix`), so the background face's own mouth
+sits exactly where the renderer pastes the selected ones.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from toolkit.data.pose import pose_matrix
 from toolkit.speaker.articulation import CLOSURE, JAW, PROTRUSION, SPREAD, TONGUE, TUCK
 
 #: Skin, lip and mouth colours (RGB, 0..255) of the built-in speaker.
@@ -259,36 +257,6 @@ def mouth_layers(params) -> list:
     layers.append(("line", _pts(xi, up_i), line_col, 0.7))
     layers.append(("line", _pts(xi, lo_i), line_col, 0.5))
     return layers
-
-
-def pose_matrix(pose, size: int) -> np.ndarray:
-    """2x3 affine matrices of similarity poses of a mouth image.
-
-    Parameters
-    ----------
-    pose : array of shape (n, 4)
-        ``(cx, cy, scale, angle)``: where the centre of a ``size`` mouth image goes (pixels),
-        target pixels per mouth pixel, rotation in radians (counter-clockwise on screen).
-    size : int
-        The mouth image size.
-
-    Returns
-    -------
-    ndarray of shape (n, 2, 3)
-        ``M`` with ``target = M[:, :2] @ p + M[:, 2]`` for mouth pixel ``p``; usable with
-        ``cv2.warpAffine(mouth, M[i], (W, H))``.
-    """
-    pose = np.atleast_2d(np.asarray(pose, dtype=float))
-    cx, cy, sc, a = pose.T
-    c0 = (size - 1) / 2.0
-    m = np.empty((len(pose), 2, 3))
-    m[:, 0, 0] = sc * np.cos(a)
-    m[:, 0, 1] = sc * np.sin(a)
-    m[:, 1, 0] = -sc * np.sin(a)
-    m[:, 1, 1] = sc * np.cos(a)
-    m[:, 0, 2] = cx - m[:, 0, 0] * c0 - m[:, 0, 1] * c0
-    m[:, 1, 2] = cy - m[:, 1, 0] * c0 - m[:, 1, 1] * c0
-    return m
 
 
 def _to_pixels(points, matrix, size):
