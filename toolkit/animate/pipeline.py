@@ -14,7 +14,6 @@ Nothing is held out: when animating new text every recorded sequence is a candid
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 

@@ -30,8 +30,8 @@ def environment() -> dict:
     from importlib import metadata
 
     pk = {}
-    for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-python-headless", "pymetis",
-                 "umap-learn", "torch", "joblib"):
+    for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-contrib-python-headless",
+                 "pymetis", "umap-learn", "torch", "joblib"):
         try:
             pk[name] = metadata.version(name)
         except metadata.PackageNotFoundError:

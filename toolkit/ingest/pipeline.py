@@ -165,7 +165,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     _check_duration(align, alignment, video, n, fps)
 
     # --- facial points and head pose --------------------------------------------------
-    fp = _facial_points(video, landmarks, n, min_confidence, bar, progress)
+    fp = _facial_points(video, landmarks, n, min_confidence, progress)
     ok, reasons, poses, res, mouth = _head_pose(fp, landmarks or video, size, iod_fraction,
                                                 smooth)
     usable = usable_background(ok, max_gap) if background else np.zeros(n, bool)
@@ -262,7 +262,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     return summary
 
 
-def _facial_points(video, landmarks, n, min_confidence, bar, progress) -> FacePoints:
+def _facial_points(video, landmarks, n, min_confidence, progress) -> FacePoints:
     """Points of every frame, from the landmarks file or the built-in tracker."""
     if landmarks is not None:
         fp = read_landmarks(landmarks, min_confidence=min_confidence)
