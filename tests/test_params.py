@@ -105,3 +105,17 @@ def test_a_bad_params_file_stops_every_command_with_the_same_line(tmp_path, caps
     assert err == f"toolkit: error: {bad}: [costs] cost parameter p=1 is out of range: " \
                   "expected an integer >= 2\n"
     assert not (tmp_path / "x.mp4").exists()
+
+
+def test_trained_toml_is_read_back_whatever_the_names_hold(tmp_path):
+    from toolkit.evaluation.train import trained_toml
+
+    trained = CostParams(alpha_c=0.4641, beta2=2.0, w_form="exponential")
+    res = {"trained_params": trained.to_dict(), "features_name": "my\nplugin [x] = 1",
+           "selector": 'sel "q"', "objective": "geometry", "pareto": False,
+           "corpus": {"content_hash": "ab" * 32}, "chosen": {"ratio": 0.4641}}
+    path = tmp_path / "trained.toml"
+    path.write_text(trained_toml(res), encoding="utf-8")
+    assert load_params(path) == trained
+    assert all(ln.startswith("#") for ln in path.read_text().split("[costs]")[0].splitlines()
+               if ln)
