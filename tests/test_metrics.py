@@ -22,7 +22,7 @@ def test_ssim_is_one_for_identical_images_and_matches_scikit_image(stacks):
     a, b = stacks
     np.testing.assert_allclose(metrics.ssim(a, a), 1.0)
     ours = metrics.ssim(a, b)
-    grey = metrics._grey
+    grey = metrics.grey
     ref = [structural_similarity(grey(a[i:i + 1])[0], grey(b[i:i + 1])[0], data_range=255,
                                  gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
            for i in range(len(a))]
@@ -42,17 +42,23 @@ def test_runs_and_jumps_of_a_selected_path():
     assert metrics.natural_steps(os_, fn).sum() == 4
 
 
-def test_sequence_metrics_of_a_perfect_copy_are_ideal(stacks):
+def test_builtin_metrics_of_a_perfect_copy_are_ideal(stacks):
     a, _ = stacks
     geo = np.random.default_rng(1).random((5, 2)) * 10
-    m = metrics.sequence_metrics(rec_images=a, syn_images=a, rec_geometry=geo, syn_geometry=geo,
-                                 syn_os=np.zeros(5, int), syn_fn=np.arange(5), fps=25,
-                                 rec_features=geo, syn_features=geo, select_seconds=0.01)
+    os_, fn = np.zeros(5, int), np.arange(5)
+    pair = metrics.SequencePair(fps=25, rec_os=os_, rec_fn=fn, syn_os=os_, syn_fn=fn,
+                                rec_images=a, syn_images=a, rec_geometry=geo, syn_geometry=geo,
+                                rec_features=geo, syn_features=geo, select_seconds=0.01)
+    chosen = metrics.select_metrics((), pair.provides())
+    m, failed = metrics.score_sequence(pair, chosen)
+    assert not failed
+    assert list(m) == [n for n in metrics.DEFAULT_ORDER if n != "articulation_rmse"]
     assert m["pixel_rmse"] == 0 and m["ssim"] == pytest.approx(1.0)
     assert m["height_rmse"] == 0 and m["height_corr"] == pytest.approx(1.0)
-    assert m["jumps"] == 0 and m["mean_run"] == 5
+    assert metrics.jumps(os_, fn) == 0 and m["jumps_per_s"] == 0 and m["mean_run"] == 5
     assert m["change_mean_ratio"] == pytest.approx(1.0)
     assert m["feature_distance"] == 0
+    assert m["select_seconds"] == 0.01
     assert m["rtf"] == pytest.approx(0.2 / 0.01)
 
 

@@ -10,5 +10,13 @@ __version__ = "0.1.0"
 FEATURES_GROUP = "toolkit.features"
 #: Entry-point group of selector plugins (Selector classes).
 SELECTORS_GROUP = "toolkit.selectors"
+#: Entry-point group of metric plugins (Metric classes, :mod:`toolkit.evaluation.metrics`).
+METRICS_GROUP = "toolkit.metrics"
+#: What a metric may need of a scored sequence (its ``needs``): the recorded and synthesised
+#: mouth images, their geometry (mouth height and width), mouth landmarks, true articulation,
+#: the recording's audio, their coordinates in the feature space under test, and the time the
+#: selection took.
+METRIC_NEEDS = ("images", "geometry", "landmarks", "articulation", "audio", "features",
+                "timing")
 
-__all__ = ["__version__", "FEATURES_GROUP", "SELECTORS_GROUP"]
+__all__ = ["__version__", "FEATURES_GROUP", "SELECTORS_GROUP", "METRICS_GROUP", "METRIC_NEEDS"]

@@ -54,6 +54,9 @@ DEFAULTS: dict = {
         "max_candidates": 0,
     },
     "metrics": {
+        # metric plugins to score with (`toolkit plugins` lists them); empty: every
+        # installed metric whose needs the database meets
+        "names": [],
         # bootstrap resamples for the 95% confidence intervals of the means
         "bootstrap": 2000,
         # significance level of the paired Wilcoxon signed-rank tests

@@ -1,8 +1,9 @@
 """Plugin discovery through entry points, with validation at registration.
 
-Feature extractors are found in the entry-point group ``toolkit.features`` and selectors in
-``toolkit.selectors`` (constants in :mod:`toolkit`). The built-in plugins are registered in
-this project's ``pyproject.toml`` exactly as a third-party package registers its own.
+Feature extractors are found in the entry-point group ``toolkit.features``, selectors in
+``toolkit.selectors`` and metrics in ``toolkit.metrics`` (constants in :mod:`toolkit`). The
+built-in plugins are registered in this project's ``pyproject.toml`` exactly as a
+third-party package registers its own.
 
 Discovery never crashes the host: a plugin that fails to import or does not match its
 contract becomes a :class:`PluginInfo` with ``error`` set, a ``RuntimeWarning`` names it,
@@ -16,17 +17,20 @@ import warnings
 from dataclasses import dataclass
 from importlib import metadata
 
-from toolkit import FEATURES_GROUP, SELECTORS_GROUP
+from toolkit import FEATURES_GROUP, METRIC_NEEDS, METRICS_GROUP, SELECTORS_GROUP
 from toolkit.errors import PluginError
 
-GROUPS = {"features": FEATURES_GROUP, "selectors": SELECTORS_GROUP}
+GROUPS = {"features": FEATURES_GROUP, "selectors": SELECTORS_GROUP, "metrics": METRICS_GROUP}
+#: What one plugin of each group is called in messages.
+KINDS = {FEATURES_GROUP: "feature space", SELECTORS_GROUP: "selector", METRICS_GROUP: "metric"}
 
 #: Methods each kind of plugin must have.
 _REQUIRED_METHODS = {FEATURES_GROUP: ("fit", "transform", "get_params"),
-                     SELECTORS_GROUP: ("select",)}
+                     SELECTORS_GROUP: ("select",),
+                     METRICS_GROUP: ("score",)}
 
 # Entry points added at run time (tests, notebooks): group -> list of EntryPoint.
-_extra: dict[str, list] = {FEATURES_GROUP: [], SELECTORS_GROUP: []}
+_extra: dict[str, list] = {FEATURES_GROUP: [], SELECTORS_GROUP: [], METRICS_GROUP: []}
 _cache: dict[str, dict] = {}
 
 
@@ -81,6 +85,29 @@ def _validate(cls, name: str, group: str) -> None:
             f"{cls.__module__}.{cls.__qualname__} lacks the method(s) {missing} that a "
             f"{group} plugin must have"
         )
+    if group == METRICS_GROUP:
+        _validate_metric(cls)
+
+
+def _validate_metric(cls) -> None:
+    """A metric's declared attributes: direction, label and needs (the contract's data)."""
+    where = f"{cls.__module__}.{cls.__qualname__}"
+    direction = getattr(cls, "direction", None)
+    if isinstance(direction, bool) or direction not in (-1, 0, 1):
+        raise PluginError(f"{where}.direction is {direction!r}; it must be +1 (higher is "
+                          "better), -1 (lower is better) or 0 (informational)")
+    label = getattr(cls, "label", None)
+    if not isinstance(label, str) or not label.strip():
+        raise PluginError(f"{where}.label is {label!r}; it must be a non-empty str (what a "
+                          "report shows)")
+    needs = getattr(cls, "needs", None)
+    if isinstance(needs, str) or not isinstance(needs, (tuple, list, set, frozenset)):
+        raise PluginError(f"{where}.needs is {needs!r}; it must be a tuple of names from "
+                          f"{', '.join(METRIC_NEEDS)}")
+    unknown = [n for n in needs if n not in METRIC_NEEDS]
+    if unknown:
+        raise PluginError(f"{where}.needs has unknown input(s) {unknown}; valid: "
+                          f"{', '.join(METRIC_NEEDS)}")
 
 
 def discover(group: str) -> dict[str, PluginInfo]:
@@ -113,8 +140,9 @@ def discover(group: str) -> dict[str, PluginInfo]:
 
 def get_plugin(group: str, name: str) -> type:
     """The class of plugin ``name`` in ``group``; a clear error when unknown or broken."""
+    group = GROUPS.get(group, group)
     plugins = discover(group)
-    kind = "feature space" if GROUPS.get(group, group) == FEATURES_GROUP else "selector"
+    kind = KINDS.get(group, group)
     if name not in plugins:
         names = sorted(n for n, p in plugins.items() if p.ok)
         raise PluginError(f"unknown {kind} {name!r}; installed: {', '.join(names) or 'none'}")
@@ -132,12 +160,20 @@ def get_selector(name: str) -> type:
     return get_plugin(SELECTORS_GROUP, name)
 
 
+def get_metric(name: str) -> type:
+    return get_plugin(METRICS_GROUP, name)
+
+
 def make_feature_extractor(name: str, **params):
     return get_feature_extractor(name)(**params)
 
 
 def make_selector(name: str, **params):
     return get_selector(name)(**params)
+
+
+def make_metric(name: str):
+    return get_metric(name)()
 
 
 def parse_names(text: str, group: str) -> list[str]:

@@ -11,6 +11,8 @@ def register(sub):
         "results.json, results.csv, report.html and report.md.")
     p.add_argument("--features", help="comma-separated feature spaces (default: from the config)")
     p.add_argument("--selectors", help="comma-separated selectors (default: from the config)")
+    p.add_argument("--metrics", help="comma-separated metrics (default: from the config; there "
+                   "empty: every installed metric the database can feed; see `toolkit plugins`)")
     p.add_argument("--config", help="TOML experiment config (default: configs/default.toml values)")
     p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
     p.add_argument("--out", help="output folder (default: reports/compare-YYYYmmdd-HHMMSS)")
@@ -29,6 +31,8 @@ def overrides_from_args(args) -> dict:
         ov.setdefault("features", {})["names"] = [s.strip() for s in args.features.split(",") if s.strip()]
     if getattr(args, "selectors", None):
         ov.setdefault("selectors", {})["names"] = [s.strip() for s in args.selectors.split(",") if s.strip()]
+    if getattr(args, "metrics", None):
+        ov.setdefault("metrics", {})["names"] = [s.strip() for s in args.metrics.split(",") if s.strip()]
     if getattr(args, "db", None):
         ov.setdefault("corpus", {})["db"] = args.db
     if getattr(args, "jobs", None) is not None:

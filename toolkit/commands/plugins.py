@@ -1,15 +1,33 @@
-"""`toolkit plugins`: list the discovered feature-space and selector plugins."""
+"""`toolkit plugins`: list the discovered feature spaces, selectors and metrics."""
 
 ORDER = 10
 
+HEADER = ("name", "package", "plugin", "entry point", "status")
+
 
 def register(sub):
-    p = sub.add_parser("plugins", help="list installed feature-space and selector plugins",
+    p = sub.add_parser("plugins", help="list installed feature spaces, selectors and metrics",
                        description="List the plugins found through the entry points "
-                       "'toolkit.features' and 'toolkit.selectors', with their package "
-                       "versions and the plugin's own version (v...); a plugin that fails to "
-                       "load is listed with its error.")
+                       "'toolkit.features', 'toolkit.selectors' and 'toolkit.metrics', with "
+                       "their package versions and the plugin's own version (v...); a plugin "
+                       "that fails to load is listed with its error.")
     p.set_defaults(func=run)
+
+
+def table(sections) -> list:
+    """Lines of ``sections`` (title, rows of cells), with one set of column widths for all,
+    so that every column lines up whatever the length of a name or package."""
+    rows = [HEADER] + [r for _, rs in sections for r in rs]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(HEADER) - 1)]
+
+    def line(cells):
+        return "  " + "  ".join(c.ljust(w) for c, w in zip(cells, widths)) + "  " + cells[-1]
+
+    out = [line(HEADER)]
+    for title, rs in sections:
+        out.append(title)
+        out += [line(r) for r in rs] or ["  (none)"]
+    return out
 
 
 def run(args):
@@ -17,17 +35,18 @@ def run(args):
 
     from toolkit import registry
 
+    sections = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # failures are listed below instead
-        for kind, group in registry.GROUPS.items():
-            print(f"{kind} ({group}):")
+        for group in registry.GROUPS.values():
             plugins = registry.discover(group)
-            if not plugins:
-                print("  (none)")
+            rows = []
             for name in sorted(plugins):
                 info = plugins[name]
-                pkg = f"{info.package or '-'} {info.version or ''}".strip()
                 own = (getattr(info.cls, "version", None) if info.ok else None) or "-"
-                status = "ok" if info.ok else f"FAILED: {info.error}"
-                print(f"  {name:<12} {pkg:<16} v{own!s:<6} {info.value:<48} {status}")
+                rows.append((name, f"{info.package or '-'} {info.version or ''}".strip(),
+                             f"v{own}", info.value,
+                             "ok" if info.ok else f"FAILED: {info.error}"))
+            sections.append((f"{registry.KINDS[group]}s ({group}):", rows))
+    print("\n".join(table(sections)).rstrip())
     return 0

@@ -8,8 +8,10 @@ are summarised with bootstrap confidence intervals and paired tests
 :mod:`toolkit.evaluation.results` writes as ``results.json`` and ``results.csv``; the reports
 are rendered from that file alone (:mod:`toolkit.report`).
 
-A combination that fails (a plugin raises, memory runs out) is recorded with its error and
-the others go on.
+The metrics are plugins (:mod:`toolkit.evaluation.metrics`): ``[metrics] names`` chooses
+them, by default every installed metric whose needs the database meets. A combination that
+fails (a plugin raises, memory runs out) is recorded with its error and the others go on;
+so is a metric that fails on one sequence.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 import numpy as np
 
 from toolkit.evaluation.figures import illustrations
-from toolkit.evaluation.metrics import METRICS
+from toolkit.evaluation.metrics import provided_inputs, select_metrics
 from toolkit.evaluation.protocol import (
     cost_params,
     light_database,
@@ -32,12 +34,13 @@ from toolkit.evaluation.results import (
     RESULTS_SCHEMA,
     RESULTS_VERSION,
     environment,
+    metric_metadata,
     plugin_versions,
 )
 from toolkit.evaluation.stats import bootstrap_ci, pairwise_tests
 from toolkit.features import fit_feature_space
 from toolkit.progress import progress as bar
-from toolkit.registry import get_feature_extractor, get_selector
+from toolkit.registry import get_feature_extractor, get_metric, get_selector
 
 
 def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool = False,
@@ -65,9 +68,13 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         get_feature_extractor(n)
     for n in selector_names:
         get_selector(n)
+    for n in cfg["metrics"]["names"]:
+        get_metric(n)
     params = cost_params(cfg["costs"])
     if db is None:
         db = open_database(cfg)
+    metrics = select_metrics(cfg["metrics"]["names"], provided_inputs(db),
+                             where=f"database {db.path or '(in memory)'}")
     test_os = split_sequences(db, cfg["split"]["test_fraction"], cfg["split"]["seed"],
                               cfg["split"]["test_sequences"])
     jobs = cfg["run"]["jobs"] if jobs is None else jobs
@@ -122,7 +129,7 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
             combos[key]["error"] = out["error"]
             combos[key]["sequences"][name] = {"status": "failed", "error": out["error"]}
             continue
-        m = score_path(db, spaces[f].features, o, out["indices"], out["seconds"])
+        m = score_path(db, spaces[f].features, o, out["indices"], out["seconds"], metrics)
         combos[key]["sequences"][name] = m
         paths[(key, o)] = out
     for key, c in combos.items():
@@ -149,23 +156,33 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
                   "train_sequences": db.n_sequences - len(test_os)},
         "features": feature_info,
         "combinations": combos,
-        "metrics": {k: {"direction": d, "label": lab} for k, (d, lab) in METRICS.items()},
+        "metrics": metric_metadata(metrics),
     }
-    results["summary"] = summarise(combos, cfg["metrics"]["bootstrap"], cfg["metrics"]["alpha"],
-                                   cfg["run"]["seed"])
+    results["summary"] = summarise(combos, results["metrics"], cfg["metrics"]["bootstrap"],
+                                   cfg["metrics"]["alpha"], cfg["run"]["seed"])
     results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
     results["wall_seconds"] = time.perf_counter() - t_start
     return results
 
 
-def summarise(combos: dict, n_boot: int, alpha: float, seed: int) -> dict:
-    """Means with bootstrap CIs per combination and metric, and paired tests per metric."""
+def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int) -> dict:
+    """Means with bootstrap CIs per combination and metric, and paired tests per metric.
+
+    Parameters
+    ----------
+    combos : dict
+        The results' combinations (per-sequence scores).
+    metrics : dict
+        The results' metric metadata (:func:`toolkit.evaluation.results.metric_metadata`):
+        their order, ``direction`` (which is best; 0: none) and ``needs`` (timings are
+        not tested: they measure the machine, not the synthesis).
+    """
     per_metric: dict[str, dict] = {}
     means: dict[str, dict] = {}
     for key, c in combos.items():
         seqs = {s: m for s, m in c["sequences"].items() if m.get("status") == "ok"}
         means[key] = {}
-        for metric in METRICS:
+        for metric in metrics:
             vals = {s: m[metric] for s, m in seqs.items() if metric in m}
             if not vals:
                 continue
@@ -173,11 +190,11 @@ def summarise(combos: dict, n_boot: int, alpha: float, seed: int) -> dict:
             means[key][metric] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
             per_metric.setdefault(metric, {})[key] = vals
     tests = {metric: pairwise_tests(v, alpha) for metric, v in per_metric.items()
-             if len(v) > 1 and metric not in ("select_seconds", "rtf")}
+             if len(v) > 1 and "timing" not in metrics[metric]["needs"]}
     best = {}
-    for metric, (direction, _) in METRICS.items():
+    for metric, meta in metrics.items():
         cand = {k: v[metric]["mean"] for k, v in means.items()
                 if metric in v and np.isfinite(v[metric]["mean"])}
-        if direction and cand:
-            best[metric] = (max if direction > 0 else min)(cand, key=cand.get)
+        if meta["direction"] and cand:
+            best[metric] = (max if meta["direction"] > 0 else min)(cand, key=cand.get)
     return {"means": means, "tests": tests, "best": best, "alpha": alpha}

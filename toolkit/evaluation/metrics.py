@@ -1,36 +1,280 @@
-"""Scores of a synthesised sequence against its recording, in spaces that do not depend on
-the feature space under test (pixels, geometry, true articulation, smoothness), plus the
-source's feature-space distance, which is *not* comparable across feature spaces.
+"""The metric contract: what a metric plugin receives, what it declares, and how the harness
+runs the selected metrics on one synthesised sequence against its recording.
 
-Every function takes arrays and returns numbers; nothing here reads files.
+A metric (entry-point group ``toolkit.metrics``) is a class with a lower-case ``name`` equal
+to its entry-point name, a ``direction`` (+1 higher is better, -1 lower is better, 0
+informational: reported, never ranked), a ``label`` for reports, the inputs it ``needs``
+(names from :data:`NEEDS`), a ``version`` and ``score(pair) -> float`` of a
+:class:`SequencePair`. :class:`Metric` is the base class that checks the needed inputs
+before calling ``_score``. The built-in metrics (pixels, SSIM, geometry, true articulation,
+smoothness, the source's feature-space distance, timings) are plugins in
+``toolkit_plugins.metrics`` built from the public functions below, registered like any
+third party's.
+
+Everything here takes arrays and returns numbers; nothing reads files.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numpy as np
 
-#: Metric name -> (direction, label). direction +1: higher is better, -1: lower is better,
-#: 0: no better side (reported, not ranked).
-METRICS = {
-    "pixel_rmse": (-1, "pixel RMSE (0-255)"),
-    "ssim": (+1, "SSIM"),
-    "height_rmse": (-1, "mouth height RMSE (px)"),
-    "width_rmse": (-1, "mouth width RMSE (px)"),
-    "height_corr": (+1, "mouth height correlation"),
-    "width_corr": (+1, "mouth width correlation"),
-    "articulation_rmse": (-1, "true articulation RMSE"),
-    "change_mean_ratio": (0, "mean frame change / recording's"),
-    "change_p95_ratio": (0, "95th pct frame change / recording's"),
-    "jumps_per_s": (-1, "jumps per second"),
-    "mean_run": (+1, "mean run of recorded frames"),
-    # in each space's own units: never ranked across feature spaces
-    "feature_distance": (0, "feature-space distance (not comparable across spaces)"),
-    "select_seconds": (-1, "selection time (s)"),
-    "rtf": (+1, "real-time factor (speech s / compute s)"),
+from toolkit import METRIC_NEEDS, METRICS_GROUP
+from toolkit.errors import ConfigError, ToolkitError
+from toolkit.registry import discover, get_metric
+
+#: The inputs a metric may need (``Metric.needs``).
+NEEDS = METRIC_NEEDS
+
+#: The :class:`SequencePair` fields each need stands for (all of them are None when absent).
+NEED_FIELDS = {
+    "images": ("rec_images", "syn_images"),
+    "geometry": ("rec_geometry", "syn_geometry"),
+    "landmarks": ("rec_landmarks", "syn_landmarks"),
+    "articulation": ("rec_articulation", "syn_articulation"),
+    "audio": ("audio", "audio_rate"),
+    "features": ("rec_features", "syn_features"),
+    "timing": ("select_seconds",),
 }
 
+#: Order of the built-in metrics in results and reports; other metrics follow by name.
+DEFAULT_ORDER = ("pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
+                 "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
+                 "change_p95_ratio", "feature_distance", "select_seconds", "rtf")
 
-def _grey(images: np.ndarray) -> np.ndarray:
+
+class MetricInputError(ToolkitError, ValueError):
+    """A metric was given a sequence pair that lacks an input it needs."""
+
+
+@dataclass(frozen=True)
+class SequencePair:
+    """A synthesised sequence and its recording, frame by frame: what a metric scores.
+
+    Frame ``t`` of the synthesis was selected for the target of recorded frame ``t``. Every
+    array has ``T`` rows (the frames scored). The optional inputs are None where the
+    database (or the caller) lacks them; :data:`NEED_FIELDS` says which need is which field.
+
+    Attributes
+    ----------
+    fps : float
+        Frame rate of the recording.
+    rec_os, rec_fn, syn_os, syn_fn : ndarray of shape (T,), int
+        Sequence and frame number of every recorded and every selected sample.
+    rec_images, syn_images : ndarray of shape (T, h, w, 3), uint8, or None
+        Normalised mouth images (need ``images``).
+    rec_geometry, syn_geometry : ndarray of shape (T, 2), or None
+        Mouth height and width in pixels (need ``geometry``).
+    rec_landmarks, syn_landmarks : ndarray of shape (T, k, 2), or None
+        Mouth landmarks in pixels of the normalised crop (need ``landmarks``).
+    rec_articulation, syn_articulation : ndarray of shape (T, a), or None
+        True articulation, where the corpus has it (need ``articulation``).
+    audio : ndarray of shape (n_audio,), float, or None
+        The recording's audio (need ``audio``); the synthesis plays the same sound.
+    audio_rate : float or None
+        Samples per second of ``audio``.
+    rec_features, syn_features : ndarray of shape (T, d), or None
+        Coordinates in the feature space under test (need ``features``): never comparable
+        across feature spaces.
+    select_seconds : float or None
+        Wall-clock seconds the selection took (need ``timing``).
+    """
+
+    fps: float
+    rec_os: np.ndarray
+    rec_fn: np.ndarray
+    syn_os: np.ndarray
+    syn_fn: np.ndarray
+    rec_images: np.ndarray | None = None
+    syn_images: np.ndarray | None = None
+    rec_geometry: np.ndarray | None = None
+    syn_geometry: np.ndarray | None = None
+    rec_landmarks: np.ndarray | None = None
+    syn_landmarks: np.ndarray | None = None
+    rec_articulation: np.ndarray | None = None
+    syn_articulation: np.ndarray | None = None
+    audio: np.ndarray | None = None
+    audio_rate: float | None = None
+    rec_features: np.ndarray | None = None
+    syn_features: np.ndarray | None = None
+    select_seconds: float | None = None
+
+    @property
+    def frames(self) -> int:
+        """Number of frames scored, ``T``."""
+        return len(self.syn_os)
+
+    @property
+    def duration(self) -> float:
+        """Seconds of speech, ``T / fps``."""
+        return self.frames / self.fps
+
+    def provides(self) -> frozenset:
+        """The needs this pair meets (every field of the need is present)."""
+        return frozenset(n for n, fields in NEED_FIELDS.items()
+                         if all(getattr(self, f) is not None for f in fields))
+
+    def require(self, needs, metric: str = "a metric") -> None:
+        """Raise :class:`MetricInputError` naming every need in ``needs`` this pair lacks."""
+        have = self.provides()
+        missing = [n for n in needs if n not in have]
+        if missing:
+            fields = [f for n in missing for f in NEED_FIELDS[n] if getattr(self, f) is None]
+            raise MetricInputError(
+                f"metric {metric!r} needs {', '.join(missing)}, but the sequence pair has no "
+                f"{', '.join(fields)} (None)")
+
+    @classmethod
+    def from_database(cls, db, rec, syn, *, features=None, select_seconds=None):
+        """The pair of recorded samples ``rec`` and selected samples ``syn`` of ``db``.
+
+        Parameters
+        ----------
+        db : Database
+        rec, syn : ndarray of shape (T,), int
+            Sample indices: the recording's frames and the samples selected for them.
+        features : ndarray of shape (len(db), d), optional
+            Every sample's coordinates in the feature space under test.
+        select_seconds : float, optional
+        """
+        rec = np.asarray(rec, int)
+        syn = np.asarray(syn, int)
+        art = db.articulation
+        return cls(
+            fps=float(db.fps), rec_os=db.os[rec], rec_fn=db.fn[rec], syn_os=db.os[syn],
+            syn_fn=db.fn[syn], rec_images=db.images[rec], syn_images=db.images[syn],
+            rec_geometry=db.geometry[rec], syn_geometry=db.geometry[syn],
+            rec_articulation=None if art is None else art[rec],
+            syn_articulation=None if art is None else art[syn],
+            rec_features=None if features is None else features[rec],
+            syn_features=None if features is None else features[syn],
+            select_seconds=None if select_seconds is None else float(select_seconds),
+        )
+
+    def without(self, *needs) -> "SequencePair":
+        """A copy with the fields of ``needs`` set to None."""
+        return dataclasses.replace(self, **{f: None for n in needs for f in NEED_FIELDS[n]})
+
+
+class Metric:
+    """Base class of metric plugins: one score of a synthesised sequence against its recording.
+
+    Subclasses set the class attributes ``name`` (the entry-point name, lower case),
+    ``direction``, ``label``, ``needs`` and ``version``, and implement ``_score(pair)``,
+    which may use every input named in ``needs`` (the base has checked they are there) and
+    returns a float. A metric has no parameters: it is created with ``Metric()``.
+    Heavy libraries are imported inside ``_score``.
+    """
+
+    #: Entry-point name (what users type in ``--metrics``); subclasses must override.
+    name: str = ""
+    #: +1: higher is better, -1: lower is better, 0: informational (reported, not ranked).
+    direction: int = 0
+    #: What a report shows, with the unit, e.g. ``"pixel RMSE (0-255)"``.
+    label: str = ""
+    #: The inputs used, from :data:`NEEDS`; the harness runs the metric only where all exist.
+    needs: tuple = ()
+    #: Plugin version, recorded in the results; bump it when the scores change.
+    version: str = "0"
+
+    def score(self, pair: SequencePair) -> float:
+        """The score of ``pair`` (raises :class:`MetricInputError` if a need is missing)."""
+        pair.require(self.needs, self.name)
+        return float(self._score(pair))
+
+    def _score(self, pair: SequencePair) -> float:
+        raise NotImplementedError(f"{type(self).__name__} must implement _score(pair)")
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+# --------------------------------------------------------------------------------------
+# choosing the metrics and running them
+# --------------------------------------------------------------------------------------
+def provided_inputs(db, *, features: bool = True, timing: bool = True) -> frozenset:
+    """The needs that scoring a selection from ``db`` can meet.
+
+    Images and geometry are in every database, articulation where the corpus has it;
+    the harness adds the feature coordinates and the selection time. No database format
+    stores landmarks or audio, so metrics needing them are not available.
+    """
+    have = {"images", "geometry"}
+    if db.articulation is not None:
+        have.add("articulation")
+    if features:
+        have.add("features")
+    if timing:
+        have.add("timing")
+    return frozenset(have)
+
+
+def _order_key(name: str):
+    return (DEFAULT_ORDER.index(name) if name in DEFAULT_ORDER else len(DEFAULT_ORDER), name)
+
+
+def select_metrics(names, provided, *, where: str = "the database") -> list:
+    """Instances of the metrics to score with.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Metric names, in the order wanted; empty: every installed metric whose needs are in
+        ``provided``, the built-ins in :data:`DEFAULT_ORDER` and the others by name.
+    provided : set of str
+        The needs the data meets (:func:`provided_inputs`).
+    where : str
+        What provides them, for the error message.
+
+    Raises
+    ------
+    PluginError
+        A name is not an installed metric (the message lists them).
+    ConfigError
+        A named metric needs an input that ``provided`` lacks (the message names it).
+    """
+    provided = frozenset(provided)
+    if names:
+        out = []
+        for name in dict.fromkeys(names):
+            cls = get_metric(name)
+            missing = [n for n in cls.needs if n not in provided]
+            if missing:
+                raise ConfigError(
+                    f"metric {name!r} needs {', '.join(missing)}, which {where} does not have "
+                    f"(it has: {', '.join(sorted(provided)) or 'nothing'}); choose other "
+                    "metrics with --metrics or [metrics] names (`toolkit plugins` lists them)")
+            out.append(cls())
+        return out
+    found = discover(METRICS_GROUP)
+    usable = [n for n, info in found.items() if info.ok and set(info.cls.needs) <= provided]
+    return [found[n].cls() for n in sorted(usable, key=_order_key)]
+
+
+def score_sequence(pair: SequencePair, metrics) -> tuple[dict, dict]:
+    """Every metric of ``metrics`` on ``pair``; one that raises does not stop the others.
+
+    Returns
+    -------
+    scores : dict of {name: float}
+    failed : dict of {name: str}
+        The error of every metric that raised (or returned no number).
+    """
+    scores, failed = {}, {}
+    for m in metrics:
+        try:
+            scores[m.name] = float(m.score(pair))
+        except Exception as e:  # noqa: BLE001 - one failing metric must not stop the others
+            failed[m.name] = f"{type(e).__name__}: {e}"
+    return scores, failed
+
+
+# --------------------------------------------------------------------------------------
+# public helpers of the built-in metrics
+# --------------------------------------------------------------------------------------
+def grey(images: np.ndarray) -> np.ndarray:
     """ITU-R BT.601 luma of uint8 RGB images, as float64 in 0..255."""
     x = images.astype(np.float64)
     return 0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2]
@@ -55,7 +299,7 @@ def ssim(a: np.ndarray, b: np.ndarray, sigma: float = 1.5) -> np.ndarray:
     """
     from scipy.ndimage import gaussian_filter
 
-    x, y = _grey(a), _grey(b)
+    x, y = grey(a), grey(b)
     c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
     s = (0, sigma, sigma)
 
@@ -78,9 +322,28 @@ def frame_changes(images: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(d.reshape(len(d), -1) ** 2, axis=1)).astype(np.float64)
 
 
+def change_ratio(rec_images: np.ndarray, syn_images: np.ndarray, percentile=None) -> float:
+    """A statistic of the synthesis's frame-to-frame changes over the recording's.
+
+    The mean (``percentile=None``) or a percentile of :func:`frame_changes`; 1 means as
+    smooth as the recording, more means jumpier, less means frozen. NaN for one frame.
+    """
+    rc, sc = frame_changes(rec_images), frame_changes(syn_images)
+    if not len(rc):
+        return float("nan")
+    if percentile is None:
+        return float(sc.mean() / max(rc.mean(), 1e-9))
+    return float(np.percentile(sc, percentile) / max(np.percentile(rc, percentile), 1e-9))
+
+
 def natural_steps(os: np.ndarray, fn: np.ndarray) -> np.ndarray:
     """For each transition t-1 -> t, whether it continues a recording (same os, fn + 1)."""
     return (os[1:] == os[:-1]) & (fn[1:] - fn[:-1] == 1)
+
+
+def jumps(os: np.ndarray, fn: np.ndarray) -> int:
+    """Transitions of a selected sequence that do not continue a recording."""
+    return int((~natural_steps(np.asarray(os), np.asarray(fn))).sum())
 
 
 def run_lengths(os: np.ndarray, fn: np.ndarray) -> np.ndarray:
@@ -102,52 +365,6 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def rmse(a, b) -> float:
+    """Root mean square difference of two arrays of the same shape."""
     d = np.asarray(a, float) - np.asarray(b, float)
     return float(np.sqrt(np.mean(d * d)))
-
-
-def sequence_metrics(*, rec_images, syn_images, rec_geometry, syn_geometry, syn_os, syn_fn,
-                     fps, rec_features=None, syn_features=None, rec_articulation=None,
-                     syn_articulation=None, select_seconds=float("nan")) -> dict:
-    """All metrics of one synthesised sequence against its recording.
-
-    Parameters
-    ----------
-    rec_images, syn_images : ndarray of shape (T, h, w, 3), uint8
-    rec_geometry, syn_geometry : ndarray of shape (T, 2)
-        Mouth height and width.
-    syn_os, syn_fn : ndarray of shape (T,)
-        Sequence and frame number of every selected sample.
-    fps : float
-    rec_features, syn_features : ndarray of shape (T, d), optional
-        In the feature space under test (its distance is reported, not compared).
-    rec_articulation, syn_articulation : ndarray of shape (T, a), optional
-    select_seconds : float
-        Time the selection took.
-    """
-    T = len(rec_images)
-    duration = T / fps
-    out = {
-        "frames": T,
-        "pixel_rmse": pixel_rmse(rec_images, syn_images),
-        "ssim": float(np.mean(ssim(rec_images, syn_images))),
-        "height_rmse": rmse(rec_geometry[:, 0], syn_geometry[:, 0]),
-        "width_rmse": rmse(rec_geometry[:, 1], syn_geometry[:, 1]),
-        "height_corr": pearson(rec_geometry[:, 0], syn_geometry[:, 0]),
-        "width_corr": pearson(rec_geometry[:, 1], syn_geometry[:, 1]),
-    }
-    if rec_articulation is not None and syn_articulation is not None:
-        out["articulation_rmse"] = rmse(rec_articulation, syn_articulation)
-    rc, sc = frame_changes(rec_images), frame_changes(syn_images)
-    if len(rc):
-        out["change_mean_ratio"] = float(sc.mean() / max(rc.mean(), 1e-9))
-        out["change_p95_ratio"] = float(np.percentile(sc, 95) / max(np.percentile(rc, 95), 1e-9))
-    nat = natural_steps(np.asarray(syn_os), np.asarray(syn_fn))
-    out["jumps"] = int((~nat).sum())
-    out["jumps_per_s"] = out["jumps"] / duration
-    out["mean_run"] = float(run_lengths(np.asarray(syn_os), np.asarray(syn_fn)).mean())
-    if rec_features is not None and syn_features is not None:
-        out["feature_distance"] = float(np.linalg.norm(rec_features - syn_features, axis=1).mean())
-    out["select_seconds"] = float(select_seconds)
-    out["rtf"] = float(duration / select_seconds) if select_seconds > 0 else float("nan")
-    return out

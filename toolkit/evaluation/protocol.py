@@ -18,7 +18,13 @@ import numpy as np
 
 from toolkit.data.database import load_database
 from toolkit.errors import ConfigError
-from toolkit.evaluation.metrics import sequence_metrics
+from toolkit.evaluation.metrics import (
+    SequencePair,
+    jumps,
+    provided_inputs,
+    score_sequence,
+    select_metrics,
+)
 from toolkit.registry import get_selector
 from toolkit.selection import CostParams, synthesise
 from toolkit.speaker.builtin import builtin_database
@@ -82,13 +88,26 @@ def select_one(light_db, features, os_, test_os, selector_name, selector_params,
                 "traceback": traceback.format_exc(limit=6)}
 
 
-def score_path(db, features, os_, indices, seconds) -> dict:
-    """Metrics of one selected path against the recording of sequence ``os_``.
+def score_path(db, features, os_, indices, seconds, metrics=None) -> dict:
+    """Scores of one selected path against the recording of sequence ``os_``.
 
     The path has one sample per target frame ``i`` (frame-centre sampling of the
     alignment); it is compared with the recorded sample whose ``fn`` is ``i``. Frames the
     recording lacks (left out at ingest) are skipped.
+
+    Parameters
+    ----------
+    metrics : list of Metric, optional
+        Default: every installed metric whose needs the database meets.
+
+    Returns
+    -------
+    dict
+        ``status``, ``frames`` (scored), ``jumps`` of the path, one value per metric and,
+        where metrics raised, ``failed_metrics`` (name -> error).
     """
+    if metrics is None:
+        metrics = select_metrics((), provided_inputs(db))
     rec_idx = db.sequence_indices(os_)
     rec_fn = db.fn[rec_idx]
     indices = np.asarray(indices, int)
@@ -97,15 +116,10 @@ def score_path(db, features, os_, indices, seconds) -> dict:
     ok = (pos < len(rec_fn)) & (rec_fn[np.minimum(pos, len(rec_fn) - 1)] == frames)
     rec = rec_idx[pos[ok]]
     syn = indices[ok]
-    art = db.articulation is not None
-    m = sequence_metrics(
-        rec_images=db.images[rec], syn_images=db.images[syn],
-        rec_geometry=db.geometry[rec], syn_geometry=db.geometry[syn],
-        syn_os=db.os[syn], syn_fn=db.fn[syn], fps=db.fps,
-        rec_features=features[rec], syn_features=features[syn],
-        rec_articulation=db.articulation[rec] if art else None,
-        syn_articulation=db.articulation[syn] if art else None,
-        select_seconds=seconds,
-    )
-    m["status"] = "ok"
+    pair = SequencePair.from_database(db, rec, syn, features=features, select_seconds=seconds)
+    scores, failed = score_sequence(pair, metrics)
+    m = {"status": "ok", "frames": pair.frames, "jumps": jumps(pair.syn_os, pair.syn_fn),
+         **scores}
+    if failed:
+        m["failed_metrics"] = failed
     return m

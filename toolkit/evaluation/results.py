@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit import FEATURES_GROUP, SELECTORS_GROUP, __version__
+from toolkit import FEATURES_GROUP, METRICS_GROUP, SELECTORS_GROUP, __version__
 from toolkit.errors import ToolkitError
-from toolkit.evaluation.metrics import METRICS
+from toolkit.evaluation.metrics import DEFAULT_ORDER
 from toolkit.files import write_text_atomic
 from toolkit.registry import discover
 
@@ -51,6 +51,44 @@ def plugin_versions(feature_names, selector_names) -> dict:
                       "version": str(getattr(info.cls, "version", None) or info.version)
                       if info else None}
     return out
+
+
+def metric_metadata(metrics) -> dict:
+    """What the results record of each metric, in scoring order (the reports' order).
+
+    Parameters
+    ----------
+    metrics : list of Metric
+
+    Returns
+    -------
+    dict of {name: {"direction", "label", "needs", "plugin", "package", "version"}}
+        ``plugin`` is the entry point's ``module:Class``; ``package`` the distribution that
+        declared it.
+    """
+    found = discover(METRICS_GROUP)
+    out = {}
+    for m in metrics:
+        cls = type(m)
+        info = found.get(m.name)
+        if info is None or info.cls is not cls:
+            info = None
+        out[m.name] = {
+            "direction": int(m.direction), "label": str(m.label), "needs": list(m.needs),
+            "plugin": info.value if info else f"{cls.__module__}:{cls.__qualname__}",
+            "package": info.package if info else None,
+            "version": str(getattr(cls, "version", None) or (info.version if info else None)),
+        }
+    return out
+
+
+def metric_names(results: dict) -> list:
+    """The metrics of a results file in their order (older files: the built-in order)."""
+    return list(results.get("metrics") or DEFAULT_ORDER)
+
+
+def _metric_errors(m: dict) -> str:
+    return "; ".join(f"{k} failed: {v}" for k, v in (m.get("failed_metrics") or {}).items())
 
 
 def clean_json(x, digits: int = 6):
@@ -89,11 +127,12 @@ def results_csv(results: dict) -> str:
     """
     import csv
 
-    cols = ["features", "selector", "sequence", "status"] + list(METRICS) + ["jumps", "frames", "error"]
+    names = metric_names(results)
+    cols = ["features", "selector", "sequence", "status"] + names + ["jumps", "frames", "error"]
     buf = io.StringIO()
     w = csv.writer(buf)
     if results.get("kind") == "train":
-        cols = ["features", "selector", "params", "sequence", "lip", "smooth"] + list(METRICS)
+        cols = ["features", "selector", "params", "sequence", "lip", "smooth"] + names
         w.writerow(cols)
         for label, per in results["test"]["per_sequence"].items():
             for seq, m in per.items():
@@ -107,9 +146,10 @@ def results_csv(results: dict) -> str:
     for c in results["combinations"].values():
         for seq, m in c["sequences"].items():
             row = [c["features"], c["selector"], seq, m.get("status", "ok")]
-            for k in cols[4:]:
+            for k in cols[4:-1]:
                 v = m.get(k, "")
                 row.append(f"{v:.6g}" if isinstance(v, float) else v)
+            row.append(m.get("error") or _metric_errors(m))
             w.writerow(row)
         if not c["sequences"]:
             w.writerow([c["features"], c["selector"], "", c["status"]] + [""] * (len(cols) - 5)

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import ConfigError
+from toolkit.evaluation.metrics import provided_inputs, select_metrics
 from toolkit.evaluation.protocol import (
     cost_params,
     light_database,
@@ -51,6 +52,7 @@ from toolkit.evaluation.results import (
     RESULTS_SCHEMA,
     RESULTS_VERSION,
     environment,
+    metric_metadata,
     plugin_versions,
 )
 
@@ -325,6 +327,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
         "config": cfg, "features_name": feature_name, "selector": selector_name,
         "environment": environment(),
         "plugins": plugin_versions([feature_name], [selector_name]),
+        "metrics": metric_metadata(select_metrics((), provided_inputs(db))),
         "corpus": {"path": db.path, "content_hash": db.content_hash, "samples": len(db),
                    "sequences": db.n_sequences, "fps": db.fps, "synthetic": db.synthetic,
                    "provenance": db.provenance},

@@ -3,6 +3,7 @@ embedded) and ``report.md`` (figures beside it in ``figures/``).
 
 The renderer only lays out what the results file holds: it computes no metric, statistic or
 selection (STYLE.md: results are rendered from JSON, never computed inside the renderer).
+The metrics, their order, labels and directions are the results' own (``results["metrics"]``).
 """
 
 from __future__ import annotations
@@ -12,14 +13,14 @@ import html
 import json
 from pathlib import Path
 
+from toolkit.evaluation.results import metric_names
 from toolkit.files import write_bytes_atomic, write_text_atomic
 from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
 
-RANKED = ["pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
-          "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
-          "change_p95_ratio", "feature_distance", "rtf"]
-TERMINAL = ["pixel_rmse", "ssim", "height_rmse", "height_corr", "articulation_rmse",
-            "jumps_per_s", "mean_run", "rtf"]
+#: Built-in metrics the terminal table leaves out when no metrics were chosen explicitly
+#: (each repeats another column, so the table fits a terminal); the reports show them all.
+TERMINAL_OMITS = ("width_rmse", "width_corr", "change_mean_ratio", "change_p95_ratio",
+                  "feature_distance", "select_seconds")
 VISEME_COLOURS = {
     "silence": "#9e9e9e", "bilabial": "#d62728", "labiodental": "#ff7f0e", "dental": "#8c564b",
     "alveolar": "#bcbd22", "postalveolar": "#e377c2", "velar": "#7f7f7f", "rounded": "#1f77b4",
@@ -29,6 +30,16 @@ VISEME_COLOURS = {
 
 def _ok_combos(res):
     return [k for k, c in res["combinations"].items() if c["status"] == "ok" or c["sequences"]]
+
+
+def _scored_metrics(res, combos):
+    """The results' metrics in their order, those with a mean for some combination."""
+    means = res["summary"]["means"]
+    return [m for m in metric_names(res) if any(m in means.get(k, {}) for k in combos)]
+
+
+def _better(direction) -> str:
+    return "higher" if direction > 0 else "lower" if direction < 0 else "neither (informational)"
 
 
 def _not_worse_than_best(res, metric, key):
@@ -63,7 +74,7 @@ def figures(res) -> dict:
     hatches = {s: h for s, h in zip(sels, ["", "//", "..", "xx", "\\\\", "oo"])}
 
     # metric bar charts with 95% CIs
-    metrics = [m for m in RANKED if any(m in means.get(k, {}) for k in combos)]
+    metrics = _scored_metrics(res, combos)
     if metrics and combos:
         ncol = 4
         nrow = int(np.ceil(len(metrics) / ncol))
@@ -201,7 +212,7 @@ def figures(res) -> dict:
         axes[0].bar(names, [fi[n]["fit_seconds"] for n in names], color=[fcol.get(n) for n in names])
         axes[0].set_ylabel("fit time (s)")
         axes[0].set_title("Feature-space fit (first fit; cached after)", fontsize=10)
-        ks = [k for k in combos if "rtf" in means[k]]
+        ks = [k for k in combos if "rtf" in means[k]]  # where the rtf metric was scored
         axes[1].bar(ks, [means[k]["rtf"]["mean"] or 0 for k in ks],
                     color=[fcol[res["combinations"][k]["features"]] for k in ks])
         axes[1].set_yscale("log")
@@ -225,7 +236,7 @@ def summary_rows(res, metrics=None):
     """
     means = res["summary"]["means"]
     combos = [k for k in _ok_combos(res) if means.get(k)]
-    metrics = metrics or [m for m in RANKED if any(m in means[k] for k in combos)]
+    metrics = metrics or _scored_metrics(res, combos)
     header = ["combination"] + metrics
     rows = []
     for k in combos:
@@ -245,9 +256,18 @@ def summary_rows(res, metrics=None):
     return header, rows
 
 
+def terminal_metrics(res) -> list:
+    """The columns of the terminal table: the chosen metrics, or all but TERMINAL_OMITS."""
+    means = res["summary"]["means"]
+    combos = [k for k in _ok_combos(res) if means.get(k)]
+    shown = _scored_metrics(res, combos)
+    if (res.get("config") or {}).get("metrics", {}).get("names"):
+        return shown
+    return [m for m in shown if m not in TERMINAL_OMITS]
+
+
 def terminal_table(res) -> str:
-    header, rows = summary_rows(res, [m for m in TERMINAL
-                                      if any(m in v for v in res["summary"]["means"].values())])
+    header, rows = summary_rows(res, terminal_metrics(res))
     widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(header, widths))]
     lines.append("  ".join("-" * w for w in widths))
@@ -255,9 +275,28 @@ def terminal_table(res) -> str:
     failed = [(k, c["error"]) for k, c in res["combinations"].items() if c["status"] != "ok"]
     for k, e in failed:
         lines.append(f"FAILED {k}: {e}")
+    for k, seq, metric, e in failed_metrics(res):
+        lines.append(f"FAILED metric {metric} on {k} {seq}: {e}")
     lines.append("* best   ~ not significantly different from the best "
                  f"(paired Wilcoxon, Holm, alpha={res['summary']['alpha']})")
     return "\n".join(lines)
+
+
+def failed_metrics(res) -> list:
+    """(combination, sequence, metric, error) of every metric that raised on a sequence."""
+    return [[k, seq, metric, e] for k, c in res["combinations"].items()
+            for seq, m in c["sequences"].items()
+            for metric, e in (m.get("failed_metrics") or {}).items()]
+
+
+def metric_rows(res):
+    """(header, rows) of the table of metrics: what each one is and where it comes from."""
+    header = ["metric", "label", "better", "needs", "plugin", "version"]
+    rows = [[name, meta["label"], _better(meta["direction"]),
+             ", ".join(meta.get("needs") or []) or "-", meta.get("plugin") or "n/a",
+             meta.get("version") or "n/a"]
+            for name, meta in (res.get("metrics") or {}).items()]
+    return header, rows
 
 
 def _ci_cell(v):
@@ -285,7 +324,7 @@ def _sections(res):
     if res.get("allow_own"):
         intro.append("**Sanity run: each test sequence's own frames were allowed as candidates.**")
     header, rows = summary_rows(res)
-    ci_header = ["combination"] + [m for m in RANKED if any(m in means[k] for k in combos)]
+    ci_header = ["combination"] + _scored_metrics(res, combos)
     ci_rows = [[k] + [_ci_cell(means[k].get(m)) for m in ci_header[1:]] for k in combos]
     tests = []
     for m, ts in res["summary"]["tests"].items():
@@ -296,14 +335,18 @@ def _sections(res):
     return intro, (header, rows), (ci_header, ci_rows), tests, failed
 
 
+FAILED_METRICS_HEAD = ["combination", "sequence", "metric", "error"]
+
+
 def render_markdown(res, fig_names: dict) -> str:
     intro, (h, rows), (ch, crows), tests, failed = _sections(res)
     md = ["# Comparison report", ""] + [f"- {x}" for x in intro] + [""]
     md += ["## Summary", "", "`*` best, `~` not significantly different from the best "
            f"(paired Wilcoxon signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
-           "`feature_distance` is measured in each feature space's own units and is not "
-           "comparable across feature spaces.", "", md_table(h, rows), ""]
+           "Informational metrics (the Metrics table below) have no best value.", "",
+           md_table(h, rows), ""]
     md += ["## Means with bootstrap 95% confidence intervals", "", md_table(ch, crows), ""]
+    md += ["## Metrics", "", md_table(*metric_rows(res)), ""]
     for name, (fname, caption) in fig_names.items():
         md += [f"## {caption.split(':')[0].split(',')[0]}", "", f"![{caption}](figures/{fname})",
                "", caption, ""]
@@ -312,8 +355,11 @@ def render_markdown(res, fig_names: dict) -> str:
                                                   "p (Holm)", "significant"], tests), ""]
     if failed:
         md += ["## Failed combinations", "", md_table(["combination", "error"], failed), ""]
+    if failed_metrics(res):
+        md += ["## Failed metrics", "", md_table(FAILED_METRICS_HEAD, failed_metrics(res)), ""]
     md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
-           "environment": res["environment"], "plugins": res["plugins"]}, indent=1), "```", ""]
+           "environment": res["environment"], "plugins": res["plugins"],
+           "metrics": res.get("metrics")}, indent=1), "```", ""]
     return "\n".join(md)
 
 
@@ -332,9 +378,10 @@ def render_html(res, figs: dict) -> str:
             + "</ul>", "<h2>Summary</h2>",
             "<p>&#9733; best; &asymp; not significantly different from the best (paired Wilcoxon "
             f"signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
-            "<code>feature_distance</code> is in each feature space's own units and is not "
-            "comparable across feature spaces.</p>", html_table(h, rows, "summary"),
-            "<h2>Means with bootstrap 95% confidence intervals</h2>", html_table(ch, crows)]
+            "Informational metrics (the Metrics table below) have no best value.</p>",
+            html_table(h, rows, "summary"),
+            "<h2>Means with bootstrap 95% confidence intervals</h2>", html_table(ch, crows),
+            "<h2>Metrics</h2>", html_table(*metric_rows(res))]
     for name, (png, caption) in figs.items():
         b64 = base64.b64encode(png).decode("ascii")
         body += [f'<figure><img alt="{e(name)}" src="data:image/png;base64,{b64}">'
@@ -344,8 +391,11 @@ def render_html(res, figs: dict) -> str:
                                                  "p (Holm)", "significant"], tests)]
     if failed:
         body += ["<h2>Failed combinations</h2>", html_table(["combination", "error"], failed)]
+    if failed_metrics(res):
+        body += ["<h2>Failed metrics</h2>", html_table(FAILED_METRICS_HEAD, failed_metrics(res))]
     repro = json.dumps({"config": res["config"], "environment": res["environment"],
-                        "plugins": res["plugins"], "corpus": res["corpus"]}, indent=1)
+                        "plugins": res["plugins"], "metrics": res.get("metrics"),
+                        "corpus": res["corpus"]}, indent=1)
     body += ["<h2>Reproduction</h2>", f"<pre>{e(repro)}</pre>"]
     return html_page("toolkit comparison", body)
 

@@ -1,4 +1,8 @@
-"""Reports of a training run (``toolkit train``), rendered from its results file alone."""
+"""Reports of a training run (``toolkit train``), rendered from its results file alone.
+
+Metric labels are the results' own (``results["metrics"]``); the two objectives are named
+after the objective and the smoothness metric they are.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,16 @@ from pathlib import Path
 
 from toolkit.files import write_bytes_atomic, write_text_atomic
 from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
+
+
+def label(res, metric: str) -> str:
+    """What the report calls ``metric``: its label in the results, or its name."""
+    if metric == "lip":
+        return f"lip-sync error ({res['objective']})"
+    if metric == "smooth":
+        return "smoothness: " + label(res, "change_p95_ratio")
+    meta = (res.get("metrics") or {}).get(metric)
+    return meta["label"] if meta else metric
 
 
 def figures(res) -> dict:
@@ -31,12 +45,12 @@ def figures(res) -> dict:
     fig, ax = plt.subplots(figsize=(8, 4))
     sel = ratio_only
     order = np.argsort(r[sel])
-    ax.plot(r[sel][order], lip[sel][order], "o-", color="#4c72b0", label=f"lip-sync error ({res['objective']})")
+    ax.plot(r[sel][order], lip[sel][order], "o-", color="#4c72b0", label=label(res, "lip"))
     ax.set_xscale("log")
     ax.set_xlabel("alpha_c / alpha_t")
     ax.set_ylabel("lip-sync error", color="#4c72b0")
     ax2 = ax.twinx()
-    ax2.plot(r[sel][order], sm[sel][order], "s--", color="#dd8452", label="smoothness (p95 change ratio)")
+    ax2.plot(r[sel][order], sm[sel][order], "s--", color="#dd8452", label=label(res, "smooth"))
     ax2.set_ylabel("smoothness (lower is smoother)", color="#dd8452")
     ax.axvline(res["chosen"]["ratio"], color="black", ls=":", label="chosen")
     d = res["default_params"]
@@ -59,8 +73,8 @@ def figures(res) -> dict:
         ax.plot(lip[front], sm[front], "k-", lw=1, label="Pareto front")
     ax.scatter([res["chosen"]["lip"]], [res["chosen"]["smooth"]], s=180, facecolors="none",
                edgecolors="red", linewidths=2, label="chosen operating point")
-    ax.set_xlabel(f"lip-sync error ({res['objective']}), lower is better")
-    ax.set_ylabel("smoothness (p95 frame change / recording's)")
+    ax.set_xlabel(label(res, "lip") + ", lower is better")
+    ax.set_ylabel(label(res, "smooth"))
     ax.set_title("Pareto front on the training sequences", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -91,7 +105,7 @@ def _tables(res):
     comp = res["test"]["comparison"]
     rows = []
     for m, c in comp.items():
-        rows.append([m, f"{fmt(c['trained']['mean'])} [{fmt(c['trained']['ci_low'])}, "
+        rows.append([label(res, m), f"{fmt(c['trained']['mean'])} [{fmt(c['trained']['ci_low'])}, "
                         f"{fmt(c['trained']['ci_high'])}]",
                      f"{fmt(c['default']['mean'])} [{fmt(c['default']['ci_low'])}, "
                      f"{fmt(c['default']['ci_high'])}]",

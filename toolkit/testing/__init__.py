@@ -1,9 +1,9 @@
 """Conformance checks for plugin authors, modelled on scikit-learn's ``check_estimator``.
 
-``check_feature_extractor`` and ``check_selector`` run every guarantee a plugin must keep;
-``parametrize_with_checks`` turns them into one pytest test per check, whose id is the check's
-name, so a failing guarantee can be rerun alone. A third-party package runs exactly the checks
-the built-in plugins pass.
+``check_feature_extractor``, ``check_selector`` and ``check_metric`` run every guarantee a
+plugin must keep; ``parametrize_with_checks`` turns them into one pytest test per check, whose
+id is the check's name, so a failing guarantee can be rerun alone. A third-party package runs
+exactly the checks the built-in plugins pass.
 """
 
 from __future__ import annotations
@@ -15,6 +15,9 @@ _LAZY = {
     "selector_checks": "toolkit.testing.selectors",
     "brute_force_path": "toolkit.testing.selectors",
     "random_lattice": "toolkit.testing.selectors",
+    "check_metric": "toolkit.testing.metrics",
+    "metric_checks": "toolkit.testing.metrics",
+    "make_check_pairs": "toolkit.testing.metrics",
     "parametrize_with_checks": "toolkit.testing._parametrize",
     "random_database": "toolkit.testing.fixtures",
 }

@@ -1,7 +1,8 @@
 """``parametrize_with_checks``: one pytest test per conformance check, for any plugin kind.
 
 Feature extractors get :func:`toolkit.testing.features.feature_checks`; selectors (anything
-with a ``select`` method) get :func:`toolkit.testing.selectors.selector_checks`. The test
+with a ``select`` method) get :func:`toolkit.testing.selectors.selector_checks`; metrics
+(a ``score`` method and ``needs``) get :func:`toolkit.testing.metrics.metric_checks`. The test
 id is the check's name (prefixed by the plugin's name when several plugins are given), so
 ``pytest -k check_pickle_round_trip`` reruns one guarantee alone.
 """
@@ -20,12 +21,16 @@ def _checks_for(obj):
         from toolkit.testing.selectors import selector_checks
 
         return list(selector_checks(obj))
+    if callable(getattr(obj, "score", None)) and hasattr(obj, "needs"):
+        from toolkit.testing.metrics import metric_checks
+
+        return list(metric_checks(obj))
     if callable(getattr(obj, "transform", None)) and callable(getattr(obj, "fit", None)):
         from toolkit.testing.features import feature_checks
 
         return list(feature_checks(obj))
     raise TypeError(f"parametrize_with_checks: {obj!r} is neither a feature extractor "
-                    "(fit/transform) nor a selector (select)")
+                    "(fit/transform), a selector (select) nor a metric (score, needs)")
 
 
 def parametrize_with_checks(objs, *, expected_failed_checks=None):
@@ -34,7 +39,8 @@ def parametrize_with_checks(objs, *, expected_failed_checks=None):
     Parameters
     ----------
     objs : sequence of plugin instances or classes
-        Feature extractors and/or selectors; a class is instantiated with its defaults.
+        Feature extractors, selectors and/or metrics; a class is instantiated with its
+        defaults.
     expected_failed_checks : dict or callable, optional
         ``{"check_name": "reason"}`` applied to every object, or a function of the object
         returning such a dict. Those checks are marked ``xfail`` with the reason.

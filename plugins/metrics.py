@@ -1,0 +1,202 @@
+"""The built-in metrics: one plugin per score, in spaces that do not depend on the feature
+space under test (pixels, SSIM, mouth geometry, true articulation, smoothness against the
+recording), plus the source's feature-space distance (not comparable across feature spaces)
+and the selection's timings.
+
+Registered in ``toolkit.metrics`` through pyproject.toml and built from the public helpers
+of :mod:`toolkit.evaluation.metrics` only, exactly as a third-party metric is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.evaluation.metrics import (
+    Metric,
+    change_ratio,
+    jumps,
+    pearson,
+    pixel_rmse,
+    rmse,
+    run_lengths,
+    ssim,
+)
+
+
+class PixelRMSE(Metric):
+    """Root mean square difference of the mouth images (all frames, pixels and channels)."""
+
+    name = "pixel_rmse"
+    direction = -1
+    label = "pixel RMSE (0-255)"
+    needs = ("images",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return pixel_rmse(pair.rec_images, pair.syn_images)
+
+
+class SSIM(Metric):
+    """Mean over frames of the SSIM of the images' luma (Gaussian window, sigma 1.5)."""
+
+    name = "ssim"
+    direction = +1
+    label = "SSIM"
+    needs = ("images",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return float(np.mean(ssim(pair.rec_images, pair.syn_images)))
+
+
+class _Geometry(Metric):
+    """A score of one geometry column (0: mouth height, 1: mouth width)."""
+
+    needs = ("geometry",)
+    version = "1.0"
+    column = 0
+
+    def _columns(self, pair):
+        return pair.rec_geometry[:, self.column], pair.syn_geometry[:, self.column]
+
+
+class HeightRMSE(_Geometry):
+    """RMSE of the mouth height in pixels."""
+
+    name = "height_rmse"
+    direction = -1
+    label = "mouth height RMSE (px)"
+    column = 0
+
+    def _score(self, pair):
+        return rmse(*self._columns(pair))
+
+
+class WidthRMSE(HeightRMSE):
+    """RMSE of the mouth width in pixels."""
+
+    name = "width_rmse"
+    label = "mouth width RMSE (px)"
+    column = 1
+
+
+class HeightCorr(_Geometry):
+    """Pearson correlation of the recorded and synthesised mouth height (NaN if constant)."""
+
+    name = "height_corr"
+    direction = +1
+    label = "mouth height correlation"
+    column = 0
+
+    def _score(self, pair):
+        return pearson(*self._columns(pair))
+
+
+class WidthCorr(HeightCorr):
+    """Pearson correlation of the recorded and synthesised mouth width (NaN if constant)."""
+
+    name = "width_corr"
+    label = "mouth width correlation"
+    column = 1
+
+
+class ArticulationRMSE(Metric):
+    """RMSE of the true articulation parameters (corpora that store them: the built-in one)."""
+
+    name = "articulation_rmse"
+    direction = -1
+    label = "true articulation RMSE"
+    needs = ("articulation",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return rmse(pair.rec_articulation, pair.syn_articulation)
+
+
+class ChangeMeanRatio(Metric):
+    """Mean frame-to-frame pixel change of the synthesis over the recording's (1: as smooth)."""
+
+    name = "change_mean_ratio"
+    direction = 0  # its optimum is 1, not an end of the scale: reported, never ranked
+    label = "mean frame change / recording's"
+    needs = ("images",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return change_ratio(pair.rec_images, pair.syn_images)
+
+
+class ChangeP95Ratio(ChangeMeanRatio):
+    """95th percentile of the frame-to-frame change over the recording's (visible jumps)."""
+
+    name = "change_p95_ratio"
+    label = "95th pct frame change / recording's"
+
+    def _score(self, pair):
+        return change_ratio(pair.rec_images, pair.syn_images, 95)
+
+
+class JumpsPerSecond(Metric):
+    """Transitions that do not continue a recording, per second of speech."""
+
+    name = "jumps_per_s"
+    direction = -1
+    label = "jumps per second"
+    needs = ()
+    version = "1.0"
+
+    def _score(self, pair):
+        return jumps(pair.syn_os, pair.syn_fn) / pair.duration
+
+
+class MeanRun(Metric):
+    """Mean length of the runs of consecutive recorded frames in the synthesis."""
+
+    name = "mean_run"
+    direction = +1
+    label = "mean run of recorded frames"
+    needs = ()
+    version = "1.0"
+
+    def _score(self, pair):
+        return float(run_lengths(np.asarray(pair.syn_os), np.asarray(pair.syn_fn)).mean())
+
+
+class FeatureDistance(Metric):
+    """Mean Euclidean distance in the feature space under test (the source's own measure)."""
+
+    name = "feature_distance"
+    direction = 0  # in each space's own units: never ranked across feature spaces
+    label = "feature-space distance (not comparable across spaces)"
+    needs = ("features",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return float(np.linalg.norm(pair.rec_features - pair.syn_features, axis=1).mean())
+
+
+class SelectSeconds(Metric):
+    """Wall-clock seconds the selection took (lattice construction included)."""
+
+    name = "select_seconds"
+    direction = -1
+    label = "selection time (s)"
+    needs = ("timing",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return float(pair.select_seconds)
+
+
+class RealTimeFactor(Metric):
+    """Seconds of speech selected per second of computing (NaN for a zero time)."""
+
+    name = "rtf"
+    direction = +1
+    label = "real-time factor (speech s / compute s)"
+    needs = ("timing",)
+    version = "1.0"
+
+    def _score(self, pair):
+        s = pair.select_seconds
+        return float(pair.duration / s) if s > 0 else float("nan")

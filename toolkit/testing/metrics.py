@@ -1,0 +1,336 @@
+"""Conformance checks for metric plugins, modelled on scikit-learn's ``check_estimator``.
+
+Every guarantee a metric (:class:`toolkit.evaluation.metrics.Metric` or any class keeping
+its contract) must keep is one ``check_metric_*`` function here, which works on a copy of
+the metric and opens with a comment stating what it guarantees. :func:`metric_checks`
+yields them bound to one metric (``functools.partial``; call with no arguments),
+:func:`check_metric` runs them all and reports every failure, and
+:func:`toolkit.testing.parametrize_with_checks` makes one pytest test of each. A check that
+does not apply to a metric (the preference check of an informational metric, the
+missing-input check of a metric that needs nothing) raises ``unittest.SkipTest``: pytest
+shows it as skipped, :func:`check_metric` leaves it out of the passed list.
+
+The checks score :func:`make_check_pairs`: a small recording against itself and against a
+plausible synthesis of it (stretches of other recordings, skips, repeats), with every input
+of :data:`toolkit.evaluation.metrics.NEEDS` present.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import json
+import os
+import subprocess
+import sys
+import unittest
+
+import numpy as np
+
+from toolkit import METRICS_GROUP
+from toolkit.evaluation.metrics import NEED_FIELDS, NEEDS, SequencePair
+from toolkit.testing.features import HEAVY_MODULES
+from toolkit.testing.fixtures import random_database
+
+#: Mouth landmarks per frame in the check pairs (the 20 mouth points of the 68-point scheme).
+N_LANDMARKS = 20
+#: Audio rate of the check pairs' recording.
+AUDIO_RATE = 16000
+
+
+def _check_database(seed):
+    db = random_database(n_sequences=3, frames=40, size=16, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    flat = db.images.reshape(len(db), -1).astype(np.float64) / 255.0
+    art = np.column_stack([db.geometry / [10.0, 20.0], flat.mean(axis=1)])
+    return dataclasses.replace(db, articulation=art.astype(np.float32)), \
+        flat @ rng.normal(size=(flat.shape[1], 4)) / 8.0
+
+
+def _landmarks(geometry, size):
+    """Points on the ellipse of each frame's mouth height and width, centred in the crop."""
+    angle = np.linspace(0, 2 * np.pi, N_LANDMARKS, endpoint=False)
+    h, w = geometry[:, :1], geometry[:, 1:2]
+    return np.stack([size / 2 + w / 2 * np.cos(angle), size / 2 + h / 2 * np.sin(angle)], axis=2)
+
+
+def _audio(geometry, fps):
+    """A 150 Hz voice whose loudness follows the mouth height, sampled at AUDIO_RATE."""
+    t = np.arange(int(len(geometry) / fps * AUDIO_RATE)) / AUDIO_RATE
+    envelope = np.interp(t * fps, np.arange(len(geometry)), geometry[:, 0])
+    return (envelope / envelope.max() * np.sin(2 * np.pi * 150 * t)).astype(np.float32)
+
+
+def make_check_pairs(seed: int = 0) -> tuple[SequencePair, SequencePair]:
+    """A recording scored against itself and against a perturbed synthesis of it.
+
+    The recording is 40 frames (16 x 16 mouths, 25 fps) of a small random database; the
+    synthesis takes stretches of the other recordings and of this one shifted, with skips
+    and repeated frames, as a selection does. Both pairs carry every input: images,
+    geometry, landmarks, articulation, audio, features and a selection time.
+
+    Returns
+    -------
+    same, perturbed : SequencePair
+    """
+    db, features = _check_database(seed)
+    rec = db.sequence_indices(0)
+    T = len(rec)
+    rng = np.random.default_rng(seed + 2)
+    syn = []
+    while len(syn) < T:
+        s = int(rng.integers(db.n_sequences))
+        idx = db.sequence_indices(s)
+        start = int(rng.integers(0, len(idx) - 10))
+        piece = list(idx[start:start + int(rng.integers(4, 10))])
+        if rng.random() < 0.3:
+            piece = piece[:2] + [piece[1]] + piece[2:]  # a repeated frame
+        syn += piece
+    syn = np.asarray(syn[:T])
+
+    def pair(selected):
+        p = SequencePair.from_database(db, rec, selected, features=features,
+                                       select_seconds=0.05)
+        return dataclasses.replace(
+            p, rec_landmarks=_landmarks(p.rec_geometry, 16),
+            syn_landmarks=_landmarks(p.syn_geometry, 16),
+            audio=_audio(p.rec_geometry, db.fps), audio_rate=float(AUDIO_RATE))
+
+    return pair(rec), pair(syn)
+
+
+def _copy(metric):
+    return copy.deepcopy(metric)
+
+
+def _instance(metric_or_class):
+    return metric_or_class() if isinstance(metric_or_class, type) else metric_or_class
+
+
+def _score(metric, pair):
+    return _copy(metric).score(pair)
+
+
+def _arrays(pair):
+    return {f.name: copy.deepcopy(getattr(pair, f.name)) for f in dataclasses.fields(pair)}
+
+
+# --------------------------------------------------------------------------------------
+# the checks
+
+
+def check_metric_entry_point_name(metric, entry_point_name=None):
+    # Guarantee: the metric's `name` equals the name of the entry point it is registered
+    # under (what users type in --metrics and what the results record).
+    cls = type(metric)
+    if entry_point_name is None:
+        import warnings
+
+        from toolkit.registry import discover
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            found = [n for n, info in discover(METRICS_GROUP).items() if info.cls is cls]
+        if not found:
+            raise unittest.SkipTest(f"{cls.__qualname__} is not registered in {METRICS_GROUP}"
+                                    " and no entry_point_name was given")
+        entry_point_name = found[0]
+    assert metric.name == entry_point_name, (
+        f"{cls.__qualname__}.name is {metric.name!r} but its entry point is named "
+        f"{entry_point_name!r}; they must be equal")
+
+
+def check_metric_declares_its_contract(metric):
+    # Guarantee: name (a lower-case str), direction (+1, -1 or 0), label (non-empty str),
+    # needs (names from NEEDS) and version (non-empty str) are declared, so the harness
+    # can choose, rank and record the metric without scoring anything.
+    cls = type(metric).__qualname__
+    name = getattr(metric, "name", None)
+    assert isinstance(name, str) and name, f"{cls}.name must be a non-empty str, got {name!r}"
+    assert name == name.lower(), f"{cls}.name {name!r} must be lower case"
+    d = getattr(metric, "direction", None)
+    assert not isinstance(d, bool) and d in (-1, 0, 1), (
+        f"{cls}.direction is {d!r}; it must be +1 (higher is better), -1 (lower is better) "
+        "or 0 (informational)")
+    label = getattr(metric, "label", None)
+    assert isinstance(label, str) and label.strip(), f"{cls}.label must be a non-empty str"
+    needs = getattr(metric, "needs", None)
+    assert isinstance(needs, (tuple, list, frozenset, set)), (
+        f"{cls}.needs must be a tuple of names from {NEEDS}, got {needs!r}")
+    unknown = [n for n in needs if n not in NEEDS]
+    assert not unknown, f"{cls}.needs has unknown input(s) {unknown}; valid: {NEEDS}"
+    version = getattr(metric, "version", None)
+    assert isinstance(version, str) and version, \
+        f"{cls}.version must be a non-empty str, got {version!r}"
+
+
+def check_metric_module_imports_no_heavy_library(metric):
+    # Guarantee: importing the metric's module imports none of HEAVY_MODULES (they are
+    # imported inside the method that scores), so `toolkit plugins` and `toolkit --help`
+    # stay fast and work without the metric's optional dependencies.
+    module = type(metric).__module__
+    code = ("import json, sys, importlib; importlib.import_module(%r); "
+            "print(json.dumps([m for m in %r if m in sys.modules]))" % (module, HEAVY_MODULES))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([p for p in sys.path if p]
+                                        + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert out.returncode == 0, f"importing {module} failed: {out.stderr.strip()[-500:]}"
+    heavy = json.loads(out.stdout.strip().splitlines()[-1])
+    assert not heavy, f"importing {module} imports {heavy}; import them inside the method"
+
+
+def check_metric_returns_a_finite_float(metric):
+    # Guarantee: score(pair) is a float (Python or NumPy), finite, for a recording against
+    # a plausible synthesis and against itself.
+    for what, pair in zip(("a synthesis", "itself"), make_check_pairs()[::-1]):
+        v = _score(metric, pair)
+        assert isinstance(v, (float, np.floating)), (
+            f"score of a recording against {what} is {type(v).__name__} {v!r}, not a float")
+        assert np.isfinite(v), f"score of a recording against {what} is {v}, not finite"
+
+
+def check_metric_is_deterministic(metric):
+    # Guarantee: the same pair gives the same score, on repeated calls, on a copy of the
+    # metric and on a copy of the pair (no hidden state, no unseeded randomness).
+    _, pair = make_check_pairs()
+    m = _copy(metric)
+    a, b = m.score(pair), m.score(pair)
+    c = _copy(metric).score(copy.deepcopy(pair))
+    for other, how in ((b, "a second call"), (c, "a copy")):
+        assert np.isclose(a, other, rtol=1e-12, atol=0, equal_nan=True), (
+            f"score {a!r} but {other!r} on {how}")
+
+
+def check_metric_does_not_modify_its_inputs(metric):
+    # Guarantee: scoring leaves every array of the pair untouched (the harness passes
+    # slices of the database and scores the same pair with every metric).
+    _, pair = make_check_pairs()
+    before = _arrays(pair)
+    _score(metric, pair)
+    changed = [k for k, v in before.items()
+               if not np.array_equal(np.asarray(getattr(pair, k)), np.asarray(v))]
+    assert not changed, f"score() modified the pair's {', '.join(changed)}"
+
+
+def check_metric_prefers_the_recording(metric):
+    # Guarantee (ranked metrics, direction != 0): a recording scored against itself is at
+    # least as good, in the metric's direction, as against a perturbed synthesis of it.
+    if metric.direction == 0:
+        raise unittest.SkipTest(f"{metric.name} is informational (direction 0): no best value")
+    same, perturbed = make_check_pairs()
+    a, b = _score(metric, same), _score(metric, perturbed)
+    worse = a < b if metric.direction > 0 else a > b
+    tol = 1e-9 * max(1.0, abs(a), abs(b))
+    assert not (worse and abs(a - b) > tol), (
+        f"{'higher' if metric.direction > 0 else 'lower'} is better, but the recording "
+        f"against itself scores {a!r} and against a perturbed synthesis {b!r}")
+
+
+def check_metric_uses_only_its_needs(metric):
+    # Guarantee: the metric scores a pair that has only the inputs it declares (every
+    # other optional field None), so the harness may run it wherever its needs are met.
+    others = [n for n in NEEDS if n not in metric.needs]
+    if not others:
+        raise unittest.SkipTest(f"{metric.name} needs every input")
+    _, pair = make_check_pairs()
+    v = _score(metric, pair.without(*others))
+    assert isinstance(v, (float, np.floating)) and np.isfinite(v), (
+        f"without {', '.join(others)} (not in its needs) the score is {v!r}")
+
+
+def check_metric_missing_input_is_a_clear_error(metric):
+    # Guarantee: a pair that lacks an input the metric needs raises an error naming that
+    # input (the need or its field), never a wrong number or a TypeError about None.
+    if not metric.needs:
+        raise unittest.SkipTest(f"{metric.name} needs no optional input")
+    _, pair = make_check_pairs()
+    for need in metric.needs:
+        try:
+            v = _score(metric, pair.without(need))
+        except Exception as e:  # noqa: BLE001 - any error type, as long as it says what
+            words = (need,) + NEED_FIELDS[need]
+            assert any(w in str(e) for w in words), (
+                f"without {need} the error does not name it: {type(e).__name__}: {e}")
+        else:
+            raise AssertionError(f"without {need} (in its needs) score() returned {v!r} "
+                                 "instead of raising")
+
+
+#: Every check, in the order they run (cheap declarations first).
+CHECKS = (
+    check_metric_entry_point_name,
+    check_metric_declares_its_contract,
+    check_metric_module_imports_no_heavy_library,
+    check_metric_returns_a_finite_float,
+    check_metric_is_deterministic,
+    check_metric_does_not_modify_its_inputs,
+    check_metric_prefers_the_recording,
+    check_metric_uses_only_its_needs,
+    check_metric_missing_input_is_a_clear_error,
+)
+
+
+def metric_checks(metric, entry_point_name=None):
+    """Yield every check bound to ``metric``, as ``functools.partial`` objects.
+
+    Parameters
+    ----------
+    metric : Metric instance or class
+        A class is instantiated without arguments. Each check works on a copy.
+    entry_point_name : str, optional
+        The name the metric is registered under (default: looked up in the registry).
+
+    Yields
+    ------
+    functools.partial
+        Call with no arguments; ``check.func.__name__`` is the check's name.
+    """
+    metric = _instance(metric)
+    for check in CHECKS:
+        if check is check_metric_entry_point_name:
+            yield functools.partial(check, metric, entry_point_name=entry_point_name)
+        else:
+            yield functools.partial(check, metric)
+
+
+def check_metric(metric_or_class, entry_point_name=None, *,
+                 expected_failed_checks=None) -> list[str]:
+    """Run every conformance check on a metric.
+
+    Parameters
+    ----------
+    metric_or_class : Metric instance or class
+    entry_point_name : str, optional
+    expected_failed_checks : dict of {check name: reason}, optional
+        Checks that are known to fail; they are run, and their failure is not an error.
+
+    Returns
+    -------
+    list of str
+        Names of the checks that passed (skipped checks are not among them).
+
+    Raises
+    ------
+    AssertionError
+        Listing every unexpected failure, with its message.
+    """
+    expected = dict(expected_failed_checks or {})
+    passed, failed = [], []
+    for check in metric_checks(metric_or_class, entry_point_name):
+        name = check.func.__name__
+        try:
+            check()
+        except unittest.SkipTest:
+            continue
+        except Exception as e:  # noqa: BLE001 - collect every failure, report them together
+            if name not in expected:
+                failed.append(f"{name}: {type(e).__name__}: {e}")
+        else:
+            passed.append(name)
+    if failed:
+        raise AssertionError(f"{type(_instance(metric_or_class)).__name__} fails "
+                             f"{len(failed)} conformance check(s):\n  " + "\n  ".join(failed))
+    return passed
