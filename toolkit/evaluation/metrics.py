@@ -118,6 +118,10 @@ class SequencePair:
 
     def require(self, needs, metric: str = "a metric") -> None:
         """Raise :class:`MetricInputError` naming every need in ``needs`` this pair lacks."""
+        unknown = [n for n in needs if n not in NEED_FIELDS]
+        if unknown:
+            raise MetricInputError(f"metric {metric!r} declares unknown need(s) {unknown}; "
+                                   f"valid: {', '.join(NEEDS)}")
         have = self.provides()
         missing = [n for n in needs if n not in have]
         if missing:

@@ -231,14 +231,22 @@ def check_metric_prefers_the_recording(metric):
 
 def check_metric_uses_only_its_needs(metric):
     # Guarantee: the metric scores a pair that has only the inputs it declares (every
-    # other optional field None), so the harness may run it wherever its needs are met.
+    # other optional field None) and gives the same score as with every input, so the
+    # harness may run it wherever its needs are met.
     others = [n for n in NEEDS if n not in metric.needs]
     if not others:
         raise unittest.SkipTest(f"{metric.name} needs every input")
     _, pair = make_check_pairs()
-    v = _score(metric, pair.without(*others))
-    assert isinstance(v, (float, np.floating)) and np.isfinite(v), (
-        f"without {', '.join(others)} (not in its needs) the score is {v!r}")
+    try:
+        v = _score(metric, pair.without(*others))
+    except Exception as e:  # noqa: BLE001 - turned into a failure that says what to declare
+        raise AssertionError(
+            f"without {', '.join(others)} (not in its needs) score() raised "
+            f"{type(e).__name__}: {e}; declare every input it uses in `needs`") from e
+    full = _score(metric, pair)
+    assert np.isclose(v, full, rtol=1e-12, atol=0, equal_nan=True), (
+        f"without {', '.join(others)} (not in its needs) the score is {v!r}, with them "
+        f"{full!r}; declare every input it uses in `needs`")
 
 
 def check_metric_missing_input_is_a_clear_error(metric):
