@@ -86,21 +86,28 @@ def _validate(cls, name: str, group: str) -> None:
             f"{group} plugin must have"
         )
     if group == METRICS_GROUP:
-        _validate_metric(cls)
+        validate_metric(cls)
 
 
-def _validate_metric(cls) -> None:
-    """A metric's declared attributes: direction, label and needs (the contract's data)."""
+def validate_metric(metric) -> None:
+    """Check a metric's declared direction, label and needs (class or instance).
+
+    Raises
+    ------
+    PluginError
+        Naming the attribute that is wrong and what it must be.
+    """
+    cls = metric if isinstance(metric, type) else type(metric)
     where = f"{cls.__module__}.{cls.__qualname__}"
-    direction = getattr(cls, "direction", None)
+    direction = getattr(metric, "direction", None)
     if isinstance(direction, bool) or direction not in (-1, 0, 1):
         raise PluginError(f"{where}.direction is {direction!r}; it must be +1 (higher is "
                           "better), -1 (lower is better) or 0 (informational)")
-    label = getattr(cls, "label", None)
+    label = getattr(metric, "label", None)
     if not isinstance(label, str) or not label.strip():
         raise PluginError(f"{where}.label is {label!r}; it must be a non-empty str (what a "
                           "report shows)")
-    needs = getattr(cls, "needs", None)
+    needs = getattr(metric, "needs", None)
     if isinstance(needs, str) or not isinstance(needs, (tuple, list, set, frozenset)):
         raise PluginError(f"{where}.needs is {needs!r}; it must be a tuple of names from "
                           f"{', '.join(METRIC_NEEDS)}")

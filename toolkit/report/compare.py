@@ -212,7 +212,7 @@ def figures(res) -> dict:
         axes[0].bar(names, [fi[n]["fit_seconds"] for n in names], color=[fcol.get(n) for n in names])
         axes[0].set_ylabel("fit time (s)")
         axes[0].set_title("Feature-space fit (first fit; cached after)", fontsize=10)
-        ks = [k for k in combos if "rtf" in means[k]]  # where the rtf metric was scored
+        ks = [k for k in combos if "rtf" in means[k]]
         axes[1].bar(ks, [means[k]["rtf"]["mean"] or 0 for k in ks],
                     color=[fcol[res["combinations"][k]["features"]] for k in ks])
         axes[1].set_yscale("log")

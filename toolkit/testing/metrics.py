@@ -25,11 +25,14 @@ import os
 import subprocess
 import sys
 import unittest
+import warnings
 
 import numpy as np
 
 from toolkit import METRICS_GROUP
+from toolkit.errors import PluginError
 from toolkit.evaluation.metrics import NEED_FIELDS, NEEDS, SequencePair
+from toolkit.registry import discover, validate_metric
 from toolkit.testing.features import HEAVY_MODULES
 from toolkit.testing.fixtures import random_database
 
@@ -125,10 +128,6 @@ def check_metric_entry_point_name(metric, entry_point_name=None):
     # under (what users type in --metrics and what the results record).
     cls = type(metric)
     if entry_point_name is None:
-        import warnings
-
-        from toolkit.registry import discover
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             found = [n for n, info in discover(METRICS_GROUP).items() if info.cls is cls]
@@ -149,20 +148,13 @@ def check_metric_declares_its_contract(metric):
     name = getattr(metric, "name", None)
     assert isinstance(name, str) and name, f"{cls}.name must be a non-empty str, got {name!r}"
     assert name == name.lower(), f"{cls}.name {name!r} must be lower case"
-    d = getattr(metric, "direction", None)
-    assert not isinstance(d, bool) and d in (-1, 0, 1), (
-        f"{cls}.direction is {d!r}; it must be +1 (higher is better), -1 (lower is better) "
-        "or 0 (informational)")
-    label = getattr(metric, "label", None)
-    assert isinstance(label, str) and label.strip(), f"{cls}.label must be a non-empty str"
-    needs = getattr(metric, "needs", None)
-    assert isinstance(needs, (tuple, list, frozenset, set)), (
-        f"{cls}.needs must be a tuple of names from {NEEDS}, got {needs!r}")
-    unknown = [n for n in needs if n not in NEEDS]
-    assert not unknown, f"{cls}.needs has unknown input(s) {unknown}; valid: {NEEDS}"
     version = getattr(metric, "version", None)
     assert isinstance(version, str) and version, \
         f"{cls}.version must be a non-empty str, got {version!r}"
+    try:
+        validate_metric(metric)  # what the registry checks when the metric is registered
+    except PluginError as e:
+        raise AssertionError(str(e)) from None
 
 
 def check_metric_module_imports_no_heavy_library(metric):
