@@ -20,10 +20,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import json
-import os
-import subprocess
-import sys
 import unittest
 import warnings
 
@@ -33,7 +29,7 @@ from toolkit import METRICS_GROUP
 from toolkit.errors import PluginError
 from toolkit.evaluation.metrics import NEED_FIELDS, NEEDS, SequencePair
 from toolkit.registry import discover, validate_metric
-from toolkit.testing.features import HEAVY_MODULES
+from toolkit.testing._common import heavy_imports_of, run_checks
 from toolkit.testing.fixtures import random_database
 
 #: Mouth landmarks per frame in the check pairs (the 20 mouth points of the 68-point scheme).
@@ -158,19 +154,12 @@ def check_metric_declares_its_contract(metric):
 
 
 def check_metric_module_imports_no_heavy_library(metric):
-    # Guarantee: importing the metric's module imports none of HEAVY_MODULES (they are
-    # imported inside the method that scores), so `toolkit plugins` and `toolkit --help`
-    # stay fast and work without the metric's optional dependencies.
+    # Guarantee: importing the metric's module imports no heavy library (torch, cv2,
+    # matplotlib, ...: toolkit.testing._common.HEAVY_MODULES; they are imported inside the
+    # method that scores), so `toolkit plugins` and `toolkit --help` stay fast and work
+    # without the metric's optional dependencies.
     module = type(metric).__module__
-    code = ("import json, sys, importlib; importlib.import_module(%r); "
-            "print(json.dumps([m for m in %r if m in sys.modules]))" % (module, HEAVY_MODULES))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([p for p in sys.path if p]
-                                        + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, timeout=120)
-    assert out.returncode == 0, f"importing {module} failed: {out.stderr.strip()[-500:]}"
-    heavy = json.loads(out.stdout.strip().splitlines()[-1])
+    heavy = heavy_imports_of(module)
     assert not heavy, f"importing {module} imports {heavy}; import them inside the method"
 
 
@@ -317,20 +306,5 @@ def check_metric(metric_or_class, entry_point_name=None, *,
     AssertionError
         Listing every unexpected failure, with its message.
     """
-    expected = dict(expected_failed_checks or {})
-    passed, failed = [], []
-    for check in metric_checks(metric_or_class, entry_point_name):
-        name = check.func.__name__
-        try:
-            check()
-        except unittest.SkipTest:
-            continue
-        except Exception as e:  # noqa: BLE001 - collect every failure, report them together
-            if name not in expected:
-                failed.append(f"{name}: {type(e).__name__}: {e}")
-        else:
-            passed.append(name)
-    if failed:
-        raise AssertionError(f"{type(_instance(metric_or_class)).__name__} fails "
-                             f"{len(failed)} conformance check(s):\n  " + "\n  ".join(failed))
-    return passed
+    return run_checks(metric_checks(metric_or_class, entry_point_name),
+                      type(_instance(metric_or_class)).__name__, expected_failed_checks)
