@@ -123,6 +123,7 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
             combos[key]["sequences"][name] = {"status": "failed", "error": out["error"]}
             continue
         m = score_path(db, spaces[f].features, o, out["indices"], out["seconds"])
+        m["selected"] = selected_runs(db, out["indices"])
         combos[key]["sequences"][name] = m
         paths[(key, o)] = out
     for key, c in combos.items():
@@ -156,6 +157,21 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
     results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
     results["wall_seconds"] = time.perf_counter() - t_start
     return results
+
+
+def selected_runs(db, indices) -> list:
+    """The selected samples as runs ``[sequence name, first frame, frames]``.
+
+    A run is a stretch of consecutive recorded frames (same sequence, ``fn`` rising by one),
+    so the path is stored compactly and by name, and can be rebuilt from the database alone.
+    """
+    idx = np.asarray(indices, int)
+    if not idx.size:
+        return []
+    os_, fn = db.os[idx], db.fn[idx]
+    starts = np.flatnonzero(np.r_[True, (os_[1:] != os_[:-1]) | (fn[1:] - fn[:-1] != 1)])
+    ends = np.r_[starts[1:], len(idx)]
+    return [[db.sequence_names[os_[a]], int(fn[a]), int(b - a)] for a, b in zip(starts, ends)]
 
 
 def summarise(combos: dict, n_boot: int, alpha: float, seed: int) -> dict:
