@@ -435,9 +435,13 @@ def test_a_killed_server_loses_no_acknowledged_answer(turing_folder):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        line = proc.stdout.readline()
-        url = re.search(r"on (http://127\.0\.0\.1:\d+)/", line)
-        assert url, line
+        seen = []
+        for _ in range(20):  # the first line that names the address
+            seen.append(proc.stdout.readline())
+            url = re.search(r"on (http://127\.0\.0\.1:\d+)/", seen[-1])
+            if url:
+                break
+        assert url, seen
         links = dict(x.split() for x in (turing_folder / "links.txt").read_text().splitlines())
         tok = links["r1"].rsplit("/", 1)[1]
         host, port = url.group(1).rsplit(":", 1)

@@ -18,11 +18,11 @@ h1{font-size:1.3em;margin:.2em 0 .4em}
 p.instr{margin:.2em 0 1em;line-height:1.4;color:#333}
 #progress{display:flex;align-items:center;gap:.8em;margin:0 0 1.2em;font-size:.95em}
 #track{flex:1;height:10px;background:#ddd;border-radius:5px;overflow:hidden}
-#bar{height:100%;width:0;background:#3a7d44;transition:width .3s}
+#bar{height:100%;width:0;background:#3a7d44}
 #clips{display:flex;gap:1.5em;justify-content:center;flex-wrap:wrap;margin-bottom:1.2em}
 .tile{background:#fff;border:2px solid #ccc;border-radius:8px;padding:.7em;text-align:center}
 .tile.played{border-color:#3a7d44}
-.tile .label{font-weight:bold;font-size:1.2em;margin-bottom:.3em;min-height:1.2em}
+.tile .label{font-weight:bold;font-size:1.2em;margin-bottom:.3em}
 video{display:block;width:320px;height:320px;background:#000;object-fit:contain;
       border-radius:4px}
 .tile button{margin-top:.6em;width:100%}
@@ -85,6 +85,7 @@ function show(s) {
   if (s.done) { $("task").hidden = true; $("done").hidden = false; return; }
   $("task").hidden = false; $("done").hidden = true;
   const st = s.stimulus;
+  $("task").dataset.stimulus = st.id;
   played = new Set(st.played);
   const videos = [];
   $("clips").replaceChildren(...st.clips.map((c, i) => {
@@ -107,7 +108,9 @@ function show(s) {
     v.addEventListener("error", () => {
       $("message").textContent = "This browser cannot play the clip (H.264 video); please use another browser.";
     });
-    return el("div", {class: "tile"}, el("div", {class: "label"}, c.label), v, b);
+    const tile = el("div", {class: "tile"}, v, b);
+    if (c.label) tile.prepend(el("div", {class: "label"}, c.label));
+    return tile;
   }));
   $("questions").replaceChildren(...s.questions.map((q) => el("div", {class: "question"},
     el("div", {class: "text"}, q.text),

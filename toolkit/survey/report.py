@@ -138,6 +138,11 @@ def _figure(res: dict) -> bytes | None:
     ax.errorbar(vals, ys, xerr=[lo, hi], fmt="o", capsize=4, color="#2f5f9e")
     ax.set_yticks(list(ys), [x[0] for x in items])
     ax.invert_yaxis()
+    if res["design"] == "turing":
+        ax.set_xlim(0, 1)
+        ref = res["turing"]["reference_rate"]
+        if ref is not None:
+            ax.axvline(ref, color="#999", lw=1, ls="--")
     ax.set_xlabel(xlabel)
     ax.grid(axis="x", alpha=0.3)
     buf = io.BytesIO()
