@@ -129,8 +129,8 @@ def test_two_raters_take_a_survey_in_chromium(tmp_path, compare_results, small_c
     errors = watch_errors(page)
     page.goto(links["r1"])
     assert page.locator("h1").inner_text() == "Recording or computer-made?"
+    page.wait_for_selector("#task:not([hidden])")  # the page has fetched its state
     assert page.locator("#count").inner_text() == f"1 of {n}"
-    page.wait_for_selector("#task:not([hidden])")
     assert page.locator("#hint").inner_text() == "Play the clip to the end to answer."
     page.screenshot(path=str(artefacts / "survey-start.png"), full_page=True)
     done = [answer_one(page, store, "r1", rater1, screenshot=artefacts / "survey-turing.png")]
@@ -203,3 +203,13 @@ def test_ab_page_shows_two_labelled_clips_and_waits_for_both(tmp_path, compare_r
     page.wait_for_selector("#done:not([hidden])")
     assert [(a["stimulus"], a["value"]) for a in store.answers()] == [(sid, 2)]
     assert errors == []
+
+
+def test_a_missing_browser_fails_saying_how_to_install_it(monkeypatch):
+    monkeypatch.delenv("TOOLKIT_SKIP_BROWSER_TESTS", raising=False)
+    monkeypatch.setitem(globals(), "CHROMIUM", "/nonexistent/chromium")
+    with pytest.raises(pytest.fail.Exception, match="apt-get install -y chromium"):
+        _browser_or_fail()
+    monkeypatch.setenv("TOOLKIT_SKIP_BROWSER_TESTS", "1")
+    with pytest.raises(pytest.skip.Exception):
+        _browser_or_fail()

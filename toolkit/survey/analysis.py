@@ -120,26 +120,34 @@ def bradley_terry(wins, prior: float = BT_PRIOR, tol: float = 1e-10,
     return t - t.mean()
 
 
-def bootstrap_weights(raters, sentences, n_boot: int, seed: int) -> np.ndarray:
-    """Weights of every observation in every two-way bootstrap replicate.
+def bootstrap_counts(n_raters: int, n_sentences: int, n_boot: int, seed: int):
+    """How often each rater and each sentence is drawn in each two-way bootstrap replicate.
 
-    Parameters
-    ----------
-    raters, sentences : ndarray of int, shape (n_obs,)
-        Rater and sentence index (0-based, dense) of each observation.
+    An observation of rater ``r`` on sentence ``s`` has weight ``raters[b, r] *
+    sentences[b, s]`` in replicate ``b`` (:func:`bootstrap_weights`).
 
     Returns
     -------
-    ndarray of shape (n_boot, n_obs)
-        How often the observation's rater was drawn times how often its sentence was.
+    raters : ndarray of shape (n_boot, n_raters), int
+    sentences : ndarray of shape (n_boot, n_sentences), int
     """
-    raters, sentences = np.asarray(raters), np.asarray(sentences)
-    R = int(raters.max()) + 1 if raters.size else 0
-    S = int(sentences.max()) + 1 if sentences.size else 0
     rng = np.random.default_rng(seed)
-    cr = np.stack([np.bincount(rng.integers(0, R, R), minlength=R) for _ in range(n_boot)])
-    cs = np.stack([np.bincount(rng.integers(0, S, S), minlength=S) for _ in range(n_boot)])
-    return (cr[:, raters] * cs[:, sentences]).astype(float)
+    cr = np.stack([np.bincount(rng.integers(0, n_raters, n_raters), minlength=n_raters)
+                   for _ in range(n_boot)])
+    cs = np.stack([np.bincount(rng.integers(0, n_sentences, n_sentences),
+                               minlength=n_sentences) for _ in range(n_boot)])
+    return cr, cs
+
+
+def bootstrap_weights(counts, raters, sentences) -> np.ndarray:
+    """Weights of observations (rater and sentence indices) in every replicate.
+
+    Returns
+    -------
+    ndarray of shape (n_boot, n_obs), float
+    """
+    cr, cs = counts
+    return (cr[:, np.asarray(raters)] * cs[:, np.asarray(sentences)]).astype(float)
 
 
 def _percentile(x, alpha):
@@ -226,12 +234,13 @@ def _turing(manifest, rows, alpha):
             "indistinguishable_definition": INDISTINGUISHABLE}
 
 
-def _index(rows):
+def _index(rows, n_boot, seed):
+    """Dense rater and sentence indices of the rows, and the bootstrap's draws of both."""
     raters = sorted({a["rater"] for a in rows})
     sentences = sorted({a["sentence"] for a in rows})
     ri = np.array([raters.index(a["rater"]) for a in rows], int)
     si = np.array([sentences.index(a["sentence"]) for a in rows], int)
-    return ri, si
+    return ri, si, bootstrap_counts(len(raters), len(sentences), n_boot, seed)
 
 
 def _mos(manifest, rows, n_boot, alpha, seed):
@@ -239,8 +248,7 @@ def _mos(manifest, rows, n_boot, alpha, seed):
     out = {}
     if not rows:
         return {q["key"]: {} for q in manifest["questions"]}
-    ri, si = _index(rows)
-    W = bootstrap_weights(ri, si, n_boot, seed)
+    ri, si, counts = _index(rows, n_boot, seed)
     values = np.array([a["value"] for a in rows], float)
     for q in manifest["questions"]:
         key = q["key"]
@@ -250,7 +258,7 @@ def _mos(manifest, rows, n_boot, alpha, seed):
             if not sel.any():
                 continue
             v = values[sel]
-            w = W[:, sel]
+            w = bootstrap_weights(counts, ri[sel], si[sel])
             with np.errstate(invalid="ignore", divide="ignore"):
                 boot = (w @ v) / w.sum(axis=1)
             lo, hi = _percentile(boot, alpha)
@@ -267,8 +275,7 @@ def _ab(manifest, rows, n_boot, alpha, seed):
     out = {}
     if not rows:
         return {q["key"]: {} for q in manifest["questions"]}
-    ri, si = _index(rows)
-    W = bootstrap_weights(ri, si, n_boot, seed)
+    ri, si, counts = _index(rows, n_boot, seed)
     for q in manifest["questions"]:
         key = q["key"]
         sel = [j for j, a in enumerate(rows) if a["question"] == key]
@@ -289,7 +296,8 @@ def _ab(manifest, rows, n_boot, alpha, seed):
                 ties[ib, ia] += 1
         wins = M.sum(axis=0).reshape(C, C)
         theta = bradley_terry(wins)
-        boot = np.array([bradley_terry((w @ M).reshape(C, C)) for w in W[:, sel]])
+        W = bootstrap_weights(counts, ri[sel], si[sel])
+        boot = np.array([bradley_terry((w @ M).reshape(C, C)) for w in W])
         strengths = {}
         for i, c in enumerate(conds):
             lo, hi = _percentile(boot[:, i], alpha)

@@ -144,8 +144,7 @@ class _Handler(BaseHTTPRequestHandler):
         for k, v in (extra or {}).items():
             self.send_header(k, v)
         self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(body)
+        self.wfile.write(body)
 
     def _json(self, status: int, obj):
         self._send(status, json.dumps(obj).encode(), "application/json",
@@ -192,8 +191,6 @@ class _Handler(BaseHTTPRequestHandler):
         except Rejected as e:
             return self._reject(e.status, e.reason, page=name == "page")
         return self._reject(404, "not found")
-
-    do_HEAD = do_GET
 
     def _clip(self, path: Path):
         data = path.read_bytes()
@@ -247,6 +244,9 @@ class _Handler(BaseHTTPRequestHandler):
             return self._json(200, view)
         except Rejected as e:
             return self._reject(e.status, e.reason)
+        except Exception:  # noqa: BLE001 - e.g. the answers file locked for too long
+            log.exception("answer not recorded (%s %s)", self.command, _redact(self.path))
+            return self._json(503, {"error": "the answer was not recorded; try again"})
 
 
 def serve(folder, host: str = "127.0.0.1", port: int = 8000, print_=print) -> None:

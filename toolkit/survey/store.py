@@ -289,14 +289,3 @@ class AnswerStore:
             write_text_atomic(path, text)
         return text
 
-
-def survey_summary(folder) -> dict:
-    """Raters started and finished, for the console (a JSON-ready dict)."""
-    store = AnswerStore(folder)
-    with store._connect() as con:
-        per = dict(con.execute("SELECT rater, COUNT(DISTINCT stimulus) FROM answers "
-                               "GROUP BY rater").fetchall())
-    done = sum(per.get(r, 0) == len(items) for r, items in store.lists.items())
-    return {"raters": len(store.lists), "started": len(per), "finished": done,
-            "answers": sum(per.values())}
-
