@@ -1,4 +1,4 @@
-"""The ``autoencoder`` feature space: the bottleneck of a small convolutional autoencoder (torch, CPU).
+"""The ``autoencoder`` feature space: a small convolutional autoencoder's bottleneck (torch, CPU).
 
 The images are averaged down to ``image_size`` pixels (mouth shape lives in the low
 frequencies, and it makes training four times cheaper at 64 -> 32), the mean image is
@@ -21,7 +21,10 @@ import json
 
 import numpy as np
 
+from toolkit.errors import MissingDependencyError, PluginError
 from toolkit.features import FeatureExtractor
+from toolkit.files import atomic_path
+from toolkit.progress import progress
 
 WEIGHTS_FORMAT = 1
 
@@ -30,8 +33,6 @@ def _import_torch():
     try:
         import torch
     except ImportError as e:
-        from toolkit.errors import MissingDependencyError
-
         raise MissingDependencyError("torch", "torch", "the 'autoencoder' feature space") from e
     return torch
 
@@ -155,8 +156,6 @@ class AutoencoderFeatures(FeatureExtractor):
             raise ValueError(f"image_size must be a positive multiple of 8, got {size}")
         if len(tuple(self.channels)) != 3:
             raise ValueError(f"channels must give 3 layer widths, got {self.channels!r}")
-        from toolkit.progress import progress
-
         seed = self._rng_seed()
         with _reproducible(torch, seed, self._threads()):
             x = self._prepare(torch, images)
@@ -214,8 +213,6 @@ class AutoencoderFeatures(FeatureExtractor):
         """
         torch = _import_torch()
         self._check_fitted()
-        from toolkit.files import atomic_path
-
         blob = {
             "format": WEIGHTS_FORMAT, "plugin": self.name, "version": self.version,
             "params": json.dumps(self.get_params(deep=False), default=list),
@@ -234,8 +231,6 @@ class AutoencoderFeatures(FeatureExtractor):
         Uses ``torch.load(weights_only=True)``: nothing in the file is executed.
         """
         torch = _import_torch()
-        from toolkit.errors import PluginError
-
         blob = torch.load(path, weights_only=True)
         if not isinstance(blob, dict) or blob.get("plugin") != cls.name:
             raise PluginError(f"{path}: not an autoencoder weights file written by "

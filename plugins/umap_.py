@@ -1,5 +1,7 @@
 """The ``umap`` feature space: UMAP (McInnes, Healy and Melville 2018) of the PCA-reduced images.
 
+The PCA is the shared :func:`toolkit.features.preprocessing.randomized_pca`.
+
 The module is named ``umap_`` so that it never shadows the ``umap`` package it wraps.
 
 umap-learn compiles its numba kernels on first use (about a minute in a fresh
@@ -12,24 +14,26 @@ read-only install) the cache would silently be lost, so :func:`_import_umap` poi
 
 from __future__ import annotations
 
+import importlib.util
+import inspect
 import os
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from toolkit.errors import MissingDependencyError
 from toolkit.features import FeatureExtractor
+from toolkit.features.preprocessing import project, randomized_pca
 
 
 def _import_umap():
     """Import umap-learn with a persistent numba cache; a clear error when it is missing."""
-    import importlib.util
-
-    from toolkit.errors import MissingDependencyError
-
     spec = importlib.util.find_spec("umap")
     if spec is None:
         raise MissingDependencyError("umap-learn", "umap", "the 'umap' feature space")
-    if "NUMBA_CACHE_DIR" not in os.environ and "numba" not in __import__("sys").modules:
+    if "NUMBA_CACHE_DIR" not in os.environ and "numba" not in sys.modules:
         pkg = Path(spec.origin).parent
         if not os.access(pkg / "__pycache__" if (pkg / "__pycache__").exists() else pkg,
                          os.W_OK):
@@ -46,8 +50,6 @@ def _import_umap():
 
 def _stable_layout(umap) -> dict:
     """Pin umap-learn 0.6's legacy (0.5.x) pipeline, so an upgrade never changes results."""
-    import inspect
-
     if "compatibility_layout" in inspect.signature(umap.UMAP.__init__).parameters:
         return {"compatibility_layout": True}
     return {}
@@ -89,15 +91,9 @@ class UMAPFeatures(FeatureExtractor):
     def _reduce(self, images):
         if self.pca_mean_ is None:
             return images.reshape(len(images), -1).astype(np.float32) / 255.0
-        from toolkit_plugins.pca import project
-
         return project(images, self.pca_mean_, self.pca_components_).astype(np.float32)
 
     def _fit(self, images):
-        import warnings
-
-        from toolkit_plugins.pca import randomized_pca
-
         umap = _import_umap()
         n = len(images)
         if n <= int(self.n_components) + 1:
@@ -123,8 +119,6 @@ class UMAPFeatures(FeatureExtractor):
         return self
 
     def _transform(self, images):
-        import warnings
-
         _import_umap()
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", category=UserWarning)

@@ -12,15 +12,25 @@ import numpy as np
 import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks as sklearn_checks
 from toolkit_plugins.autoencoder import AutoencoderFeatures
-from toolkit_plugins.lle import (
-    LLEFeatures,
+from toolkit_plugins.lle import LLEFeatures
+from toolkit_plugins.lle.eigensolver import (
+    DENSE_BELOW,
     bottom_eigenvectors,
+    fill_reducing_order,
+    preconditioner_lu,
     reconstruction_operator,
+)
+from toolkit_plugins.lle.neighbours import (
+    barycenter_weights,
+    exact_neighbours,
+    local_grams,
+    query_blocks,
 )
 from toolkit_plugins.pca import PCAFeatures
 from toolkit_plugins.umap_ import UMAPFeatures
 
 from toolkit.errors import MissingDependencyError, PluginError
+from toolkit.features.preprocessing import box_sums
 from toolkit.testing import parametrize_with_checks
 from toolkit.testing.features import make_check_images
 
@@ -120,7 +130,6 @@ def test_lle_default_equals_sklearn_dense_lle_of_the_box_filtered_images():
     box-filtered pixels, so the result is scikit-learn's exact LLE of those images."""
     from scipy.linalg import subspace_angles
     from sklearn.manifold import LocallyLinearEmbedding
-    from toolkit_plugins.pca import box_sums
 
     images = make_check_images(400, size=32)
     ours = LLEFeatures(n_components=4, n_neighbors=12, pca_components=10).fit(images)
@@ -136,8 +145,6 @@ def test_lle_default_equals_sklearn_dense_lle_of_the_box_filtered_images():
 @pytest.mark.parametrize("n_candidates", [6, 40], ids=["few-candidates", "default-like"])
 def test_lle_exact_neighbours_equal_a_brute_force_search(n_candidates):
     from sklearn.neighbors import NearestNeighbors
-    from toolkit_plugins.lle import exact_neighbours, query_blocks
-    from toolkit_plugins.pca import box_sums
 
     images = make_check_images(600, size=16, seed=4)
     sums = box_sums(images, 1).reshape(600, -1)
@@ -164,9 +171,6 @@ def test_lle_exact_neighbours_equal_a_brute_force_search(n_candidates):
 
 
 def test_lle_local_grams_equal_the_direct_products():
-    from toolkit_plugins.lle import local_grams, query_blocks
-    from toolkit_plugins.pca import box_sums
-
     images = make_check_images(300, size=16, seed=5)
     sums = box_sums(images, 2).reshape(300, -1)
     x = sums / (4 * 255.0)
@@ -178,8 +182,6 @@ def test_lle_local_grams_equal_the_direct_products():
 
 
 def test_lle_lobpcg_and_dense_solvers_agree():
-    from toolkit_plugins.lle import DENSE_BELOW
-
     images = make_check_images(DENSE_BELOW + 200, size=8)
     a = LLEFeatures(n_components=3, eigen_solver="lobpcg").fit(images)
     b = LLEFeatures(n_components=3, eigen_solver="dense").fit(images)
@@ -190,7 +192,6 @@ def test_lle_lobpcg_and_dense_solvers_agree():
 def _random_lle_operator(n=400, k=8, seed=0):
     """``I - W`` of LLE on random 3-D points (in random order)."""
     from sklearn.neighbors import NearestNeighbors
-    from toolkit_plugins.lle import barycenter_weights
 
     x = np.random.default_rng(seed).standard_normal((n, 3))
     ind = NearestNeighbors(n_neighbors=k + 1).fit(x).kneighbors(x, return_distance=False)[:, 1:]
@@ -200,7 +201,6 @@ def _random_lle_operator(n=400, k=8, seed=0):
 def test_lle_nested_dissection_order_is_a_permutation_that_reduces_fill():
     from scipy import sparse
     from scipy.sparse.linalg import splu
-    from toolkit_plugins.lle import fill_reducing_order
 
     a = _random_lle_operator(n=1500, k=10)
     perm = fill_reducing_order(a)
@@ -215,7 +215,6 @@ def test_lle_nested_dissection_order_is_a_permutation_that_reduces_fill():
 @pytest.mark.parametrize("with_metis", [True, False], ids=["metis", "colamd"])
 def test_lle_preconditioner_inverts_the_shifted_cost_matrix(monkeypatch, with_metis):
     from scipy import sparse
-    from toolkit_plugins.lle import preconditioner_lu
 
     a = _random_lle_operator()
     n = a.shape[0]

@@ -154,7 +154,9 @@ def test_bench_lle_quality_against_sklearn_exact_dense(benchmark, bench_db):
     """
     from sklearn.manifold import LocallyLinearEmbedding
     from toolkit_plugins.lle import LLEFeatures
-    from toolkit_plugins.pca import PCAFeatures, box_sums
+    from toolkit_plugins.pca import PCAFeatures
+
+    from toolkit.features.preprocessing import box_sums
 
     from toolkit.data.database import load_database
 
@@ -249,12 +251,12 @@ def test_bench_lle_landmarks_against_the_full_solution_at_20000(benchmark, bench
     and the exact solution's neighbours against a float64 brute-force search."""
     import h5py
     from scipy.linalg import subspace_angles
-    from toolkit_plugins.lle import (
-        LLEFeatures,
+    from toolkit_plugins.lle import LLEFeatures
+    from toolkit_plugins.lle.eigensolver import reconstruction_operator
+    from toolkit_plugins.lle.neighbours import (
         exact_neighbours,
         local_grams,
         query_blocks,
-        reconstruction_operator,
         weights_from_gram,
     )
 
