@@ -5,8 +5,13 @@
 returns ``self``, learned state lives in attributes ending in ``_``, ``transform`` before
 ``fit`` raises :class:`NotFittedError`. Images arrive as uint8 ``(n, h, w, 3)`` arrays; each
 extractor does its own preprocessing (:mod:`toolkit.features.preprocessing` has the shared
-pieces). Plugins need not inherit from it, but it gives them parameter handling, image
-validation and chunked transforms for free.
+pieces). Plugins need not inherit from it (any scikit-learn style transformer with ``fit``
+and ``transform`` will do), but it gives them parameter handling, image validation and
+chunked transforms for free.
+
+The output width is the hyperparameter ``n_components`` (see :class:`FeatureExtractor`,
+Notes): ``transform`` returns ``(n_samples, n_components)``, and the fitted feature space
+appends mouth height and width to those columns.
 
 Importing this module imports numpy and scikit-learn's base classes only.
 """
@@ -65,6 +70,30 @@ class FeatureExtractor(TransformerMixin, BaseEstimator):
     ----------
     image_shape_ : tuple of int
         ``(height, width, 3)`` of the images seen in ``fit``; ``transform`` requires it.
+
+    Notes
+    -----
+    ``n_components`` is the hyperparameter that sets the output width. Every built-in
+    plugin has it (default 12: the source's 12 embedding coordinates, SYSTEM.md section 1)
+    and a plugin should have it wherever its width can be chosen:
+
+    * ``transform(images)`` and ``fit_transform(images)`` return float arrays of shape
+      ``(n_samples, n_components)``, for training and new images alike; the conformance
+      checks hold them to it.
+    * :meth:`get_feature_names_out` names the columns ``<name>0 .. <name>{n_components-1}``
+      (``pca0 .. pca11``).
+    * The harness treats it like any other hyperparameter: it comes from the experiment
+      config (``n_components = 8`` in a ``[features.params.lle]`` table), and it is part
+      of the feature-space cache key. :func:`~toolkit.features.fit_feature_space` refuses output
+      of another width, then appends mouth height and width, so a feature space has
+      ``n_components + 2`` columns named ``<name>0 ..``, ``mouth_height``,
+      ``mouth_width``. The extractor block is scaled to natural frame steps as a whole, so
+      ``n_components`` decides how much detail the concatenation cost sees, not how much
+      the extractor weighs against the geometry.
+
+    A plugin whose width its method fixes may do without the parameter; the harness then
+    takes the width from the output, and a subclass of this base overrides
+    :meth:`get_feature_names_out`.
     """
 
     #: Entry-point name (what users type); subclasses must override.
@@ -134,10 +163,21 @@ class FeatureExtractor(TransformerMixin, BaseEstimator):
         return self.transform(images)
 
     def get_feature_names_out(self, input_features=None):
-        """``['<name>0', '<name>1', ...]``, one per output coordinate."""
+        """Names of the output columns: ``<name>0 .. <name>{n_components - 1}``.
+
+        The fitted feature space names the extractor's columns the same way.
+
+        Returns
+        -------
+        ndarray of shape (n_components,), object
+        """
         self._check_fitted()
-        n = int(getattr(self, "n_components", 0))
-        return np.asarray([f"{self.name}{i}" for i in range(n)], dtype=object)
+        n = getattr(self, "n_components", None)
+        if n is None:
+            raise NotImplementedError(
+                f"{type(self).__name__} has no n_components parameter; override "
+                "get_feature_names_out to name its output columns")
+        return np.asarray([f"{self.name}{i}" for i in range(int(n))], dtype=object)
 
     # --- for subclasses ---------------------------------------------------------------
     def _fit(self, images):  # pragma: no cover - abstract

@@ -32,8 +32,8 @@ from toolkit.files import atomic_path
 from toolkit.progress import progress as bar
 from toolkit.registry import get_feature_extractor
 
-__all__ = ["FeatureSpace", "consecutive_pairs", "fit_feature_space", "median_step",
-           "CACHE_FORMAT"]
+__all__ = ["FeatureSpace", "consecutive_pairs", "fit_and_transform", "fit_feature_space",
+           "median_step", "CACHE_FORMAT"]
 
 #: Bumped whenever the cached file layout or the scaling rule changes (part of the key).
 CACHE_FORMAT = 1
@@ -222,22 +222,86 @@ def _load_cached(path: Path, key: str):
         return None
 
 
-def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(),
+def fit_and_transform(extractor, images) -> np.ndarray:
+    """Fit ``extractor`` on ``images`` and return their coordinates, as the harness does.
+
+    A scikit-learn style transformer needs ``fit`` and ``transform`` only: where the
+    extractor also has ``fit_transform`` (scikit-learn's ``TransformerMixin``,
+    :class:`~toolkit.features.FeatureExtractor`) that is used, so an extractor whose fit
+    places the training images itself (LLE, UMAP) returns those coordinates; otherwise
+    ``fit(images)`` then ``transform(images)``.
+
+    Parameters
+    ----------
+    extractor : feature extractor
+        Unfitted; it is fitted in place.
+    images : ndarray of shape (n_samples, height, width, 3), uint8
+
+    Returns
+    -------
+    ndarray of shape (n_samples, n_components), float64
+    """
+    fit_transform = getattr(extractor, "fit_transform", None)
+    if callable(fit_transform):
+        out = fit_transform(images)
+    else:
+        extractor.fit(images)
+        out = extractor.transform(images)
+    return np.asarray(out, dtype=np.float64)
+
+
+def _make_extractor(features, params: dict):
+    """The extractor class, its unfitted instance and its name, from a name or an instance."""
+    if isinstance(features, str):
+        cls, name = get_feature_extractor(features), features
+    else:
+        cls = features if isinstance(features, type) else type(features)
+        name = getattr(cls, "name", None)
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{cls.__qualname__} has no `name` (the entry-point name its "
+                              "feature space is known by); set the class attribute `name`")
+        if not isinstance(features, type):
+            params = {**features.get_params(deep=False), **params}
+    try:
+        # a fresh instance from the parameters, as a config's [features.params] builds it
+        extractor = cls(**params)
+    except TypeError as e:
+        allowed = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+        raise ConfigError(
+            f"bad parameters for feature space {name!r}: {e}; its parameters are "
+            f"{', '.join(allowed) or 'none'}"
+        ) from None
+    return cls, extractor, name
+
+
+def _check_width(name: str, out: np.ndarray, n_images: int, n_components, what: str) -> None:
+    expected = f"({n_images}, {n_components})" if n_components is not None \
+        else f"({n_images}, n_components)"
+    if out.ndim != 2 or len(out) != n_images or \
+            (n_components is not None and out.shape[1] != n_components):
+        raise ToolkitError(f"feature space {name!r} returned shape {out.shape} from {what} "
+                           f"of {n_images} images; expected {expected} (one row per image, "
+                           "n_components columns)")
+
+
+def fit_feature_space(db, name, params: dict | None = None, *, exclude_os=(),
                       cache_dir=None, progress=None, use_cache: bool = True,
                       refit: bool = False) -> FeatureSpace:
     """Fit feature plugin ``name`` on a database and return its scaled feature space.
 
     The extractor is fitted on the samples whose sequence is not in ``exclude_os`` (the
     held-out test sequences), and every sample is transformed: the training ones by the fit
-    itself (``fit_transform``), the held-out ones out of sample. The geometry is joined and
-    the result scaled to natural frame steps (see the module docstring). Only training
-    samples decide the scale.
+    itself (:func:`fit_and_transform`), the held-out ones out of sample. The geometry is
+    joined and the result scaled to natural frame steps (see the module docstring). Only
+    training samples decide the scale.
 
     Parameters
     ----------
     db : toolkit.data.database.Database
-    name : str
-        Entry-point name of a feature plugin (``toolkit plugins`` lists them).
+    name : str, or a feature extractor (class or unfitted instance)
+        Entry-point name of a feature plugin (``toolkit plugins`` lists them). An extractor
+        instead is used without the registry (the conformance checks do this): a fresh
+        instance is made from its class and its ``get_params()``, updated with ``params``.
     params : dict, optional
         Keyword arguments of the plugin's constructor; unknown keys raise ConfigError.
     exclude_os : iterable of int
@@ -254,20 +318,20 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
     Returns
     -------
     FeatureSpace
-        ``features`` has shape (len(db), n_components + 2).
+        ``features`` has shape (len(db), n_components + 2): the extractor's coordinates,
+        named ``<name>0 .. <name>{n_components - 1}``, then mouth height and width.
+
+    Raises
+    ------
+    ToolkitError
+        If the extractor's output is not one row of ``n_components`` finite numbers per
+        image (``n_components`` as in its parameters, where it has that parameter).
     """
 
-    cls = get_feature_extractor(name)
-    params = dict(params or {})
-    try:
-        extractor = cls(**params)
-    except TypeError as e:
-        allowed = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
-        raise ConfigError(
-            f"bad parameters for feature space {name!r}: {e}; its parameters are "
-            f"{', '.join(allowed) or 'none'}"
-        ) from None
+    cls, extractor, name = _make_extractor(name, dict(params or {}))
     full_params = extractor.get_params(deep=False)
+    n_components = full_params.get("n_components")
+    n_components = int(n_components) if isinstance(n_components, (int, np.integer)) else None
     version = str(getattr(cls, "version", "unknown"))
     exclude = tuple(sorted({int(o) for o in exclude_os}))
     unknown = [o for o in exclude if not 0 <= o < max(db.n_sequences, int(db.os.max()) + 1)]
@@ -294,17 +358,17 @@ def fit_feature_space(db, name: str, params: dict | None = None, *, exclude_os=(
     train_idx = np.flatnonzero(train)
     # the training rows come from the fit itself (LLE and UMAP place them there), the
     # held-out ones from the out-of-sample transform
-    e_train = np.asarray(extractor.fit_transform(db.images[train_idx]), dtype=np.float64)
+    e_train = fit_and_transform(extractor, db.images[train_idx])
     stages.update(1)
     stages.set_description(f"features {name}: transform held-out")
-    if e_train.ndim != 2 or len(e_train) != len(train_idx):
-        raise ToolkitError(f"feature space {name!r} returned shape {e_train.shape} for "
-                           f"{len(train_idx)} images; expected (n_images, n_components)")
+    _check_width(name, e_train, len(train_idx), n_components, "fitting")
     extracted = np.empty((len(db), e_train.shape[1]), np.float64)
     extracted[train_idx] = e_train
     test_idx = np.flatnonzero(~train)
     if test_idx.size:
-        extracted[test_idx] = extractor.transform(db.images[test_idx])
+        e_test = np.asarray(extractor.transform(db.images[test_idx]), dtype=np.float64)
+        _check_width(name, e_test, len(test_idx), e_train.shape[1], "transform")
+        extracted[test_idx] = e_test
     stages.update(1)
     stages.close()
     if not np.all(np.isfinite(extracted)):

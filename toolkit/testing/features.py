@@ -4,11 +4,18 @@ Every guarantee a :class:`~toolkit.features.FeatureExtractor` plugin must keep i
 ``check_*`` function here, which starts from a clone of the extractor and opens with a
 comment stating what it guarantees. :func:`feature_checks` yields them bound to one
 extractor (``functools.partial``; call it with no arguments), :func:`check_feature_extractor`
-runs them all, and :func:`toolkit.testing.parametrize_with_checks` makes one pytest test of
-each. A plugin need not inherit from ``FeatureExtractor`` to pass, only keep the contract.
+runs them all and reports every failure together, and
+:func:`toolkit.testing.parametrize_with_checks` makes one pytest test of each. A plugin need
+not inherit from ``FeatureExtractor`` to pass, only keep the contract: any scikit-learn
+style transformer with ``fit`` and ``transform`` is fitted the way the harness fits it
+(:func:`toolkit.features.fit_and_transform`), and :func:`check_fit_feature_space` runs it
+through the toolkit's own :func:`toolkit.features.fit_feature_space`, so a plugin that
+passes the checks works in ``toolkit compare``. A check that does not apply to a plugin
+raises ``unittest.SkipTest`` (pytest reports it as skipped), never passes silently.
 
 The checks use small images (16 x 16 RGB, 80 of them, varying smoothly as a recording
-does), so that running them costs seconds, not minutes.
+does) and a database of 4 x 40 such frames, so that running them costs seconds, not
+minutes.
 """
 
 from __future__ import annotations
@@ -20,8 +27,18 @@ import os
 import pickle
 import subprocess
 import sys
+import tempfile
+import unittest
+import warnings
 
 import numpy as np
+from sklearn.base import clone
+from sklearn.exceptions import NotFittedError, SkipTestWarning
+
+from toolkit import FEATURES_GROUP
+from toolkit.features import consecutive_pairs, fit_and_transform, fit_feature_space
+from toolkit.registry import discover
+from toolkit.testing.fixtures import random_database
 
 #: Libraries a plugin module must not import at module level (``toolkit plugins`` and
 #: ``toolkit --help`` import every plugin module; these cost seconds or need a GPU stack).
@@ -46,8 +63,6 @@ def make_check_images(n: int = 80, size: int = 16, seed: int = 0) -> np.ndarray:
 
 
 def _clone(extractor):
-    from sklearn.base import clone
-
     return clone(extractor)
 
 
@@ -71,30 +86,37 @@ def _raises(exc_types, fn, *, what: str):
 # the checks
 
 
-def check_entry_point_name(extractor, entry_point_name=None):
-    # Guarantees: the class has a lower-case `name` equal to its entry-point name (the name
-    # users type) and a string `version` (part of the feature-space cache key).
-    cls = type(_clone(extractor))
+def check_name_and_version(extractor):
+    # Guarantees: the class has a lower-case `name` (the name users type, and the prefix of
+    # its column names) and a string `version` (part of the feature-space cache key).
+    cls = type(extractor)
     name = getattr(cls, "name", None)
     assert isinstance(name, str) and name, f"{cls.__qualname__}.name must be a non-empty str"
     assert name == name.lower(), f"{cls.__qualname__}.name {name!r} must be lower case"
     version = getattr(cls, "version", None)
     assert isinstance(version, str) and version, \
         f"{cls.__qualname__}.version must be a non-empty str, got {version!r}"
+
+
+def check_entry_point_name(extractor, entry_point_name=None):
+    # Guarantees: the class's `name` equals the name of its entry point in the
+    # `toolkit.features` group (given, or looked up among the installed plugins), so the
+    # name in `toolkit plugins` is the name that `--features` accepts. Skipped when the
+    # plugin is not installed and no entry-point name is given.
+    cls = type(extractor)
     if entry_point_name is None:
-        import warnings
-
-        from toolkit import FEATURES_GROUP
-        from toolkit.registry import discover
-
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
+            warnings.simplefilter("ignore", RuntimeWarning)  # other, broken plugins
             found = [n for n, info in discover(FEATURES_GROUP).items() if info.cls is cls]
-        entry_point_name = found[0] if found else None
-    if entry_point_name is not None:
-        assert name == entry_point_name, (
-            f"{cls.__qualname__}.name is {name!r} but its entry point is named "
-            f"{entry_point_name!r}; they must be equal")
+        if not found:
+            raise unittest.SkipTest(
+                f"{cls.__qualname__} is not registered in the {FEATURES_GROUP!r} entry-point "
+                "group and no entry_point_name was given")
+        entry_point_name = found[0]
+    name = getattr(cls, "name", None)
+    assert name == entry_point_name, (
+        f"{cls.__qualname__}.name is {name!r} but its entry point is named "
+        f"{entry_point_name!r}; they must be equal")
 
 
 def check_init_stores_params(extractor):
@@ -145,17 +167,15 @@ def check_fit_returns_self(extractor):
 def check_transform_before_fit_raises(extractor):
     # Guarantees: transform on an unfitted extractor raises scikit-learn's NotFittedError
     # (or a subclass), never returns garbage.
-    from sklearn.exceptions import NotFittedError
-
     ext = _clone(extractor)
     _raises((NotFittedError,), lambda: ext.transform(make_check_images(10)),
             what="transform before fit")
 
 
 def check_output_shape_and_dtype(extractor):
-    # Guarantees: transform and fit_transform return float arrays of shape
-    # (n_samples, n_components), one row per image, for the training images and for one
-    # single new image.
+    # Guarantees: transform, and fitting as the harness does (fit_transform where the
+    # extractor has it), return float arrays of shape (n_samples, n_components), one row
+    # per image, for the training images and for one single new image.
     images = make_check_images()
     ext = _clone(extractor)
     y = ext.fit(images).transform(images)
@@ -164,7 +184,7 @@ def check_output_shape_and_dtype(extractor):
     assert y.shape == (len(images), n_out), f"transform shape {y.shape}, expected " \
                                             f"{(len(images), n_out)}"
     assert np.issubdtype(y.dtype, np.floating), f"transform dtype {y.dtype} is not float"
-    y2 = _clone(extractor).fit_transform(images)
+    y2 = fit_and_transform(_clone(extractor), images)
     assert np.shape(y2) == (len(images), n_out), f"fit_transform shape {np.shape(y2)}"
     one = ext.transform(make_check_images(3, seed=7)[:1])
     assert np.shape(one) == (1, n_out), f"transform of one image has shape {np.shape(one)}"
@@ -184,8 +204,8 @@ def check_same_seed_same_output(extractor):
     # the same images give the same features: results are reproducible.
     images = make_check_images()
     params = {"random_state": 0} if "random_state" in extractor.get_params() else {}
-    a = _clone(extractor).set_params(**params).fit_transform(images)
-    b = _clone(extractor).set_params(**params).fit_transform(images)
+    a = fit_and_transform(_clone(extractor).set_params(**params), images)
+    b = fit_and_transform(_clone(extractor).set_params(**params), images)
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9,
                                err_msg="same random_state, different features")
 
@@ -262,6 +282,9 @@ def check_module_imports_no_heavy_library(extractor):
     # imported inside the methods that need them), so listing plugins and `toolkit --help`
     # stay fast and work without the optional dependencies.
     module = type(extractor).__module__
+    if module == "__main__":
+        raise unittest.SkipTest(f"{type(extractor).__qualname__} is defined in __main__, "
+                                "which another process cannot import")
     code = ("import json, sys; import importlib; importlib.import_module(%r); "
             "print(json.dumps([m for m in %r if m in sys.modules]))" % (module, HEAVY_MODULES))
     env = dict(os.environ)
@@ -274,8 +297,56 @@ def check_module_imports_no_heavy_library(extractor):
     assert not heavy, f"importing {module} imports {heavy}; import them inside the methods"
 
 
+def check_fit_feature_space(extractor):
+    # Guarantees: the toolkit's own fit_feature_space (what `toolkit compare`, `train` and
+    # `features fit` call) builds the extractor from its parameters, fits it on the
+    # training sequences of a small database, maps the held-out sequence out of sample and
+    # scales the result; the space has one row of n_components + 2 finite, scaled numbers
+    # per sample, the training rows (from the fit) agree with the out-of-sample map of the
+    # same images to within a natural frame step, its cached copy (a pickle) is read back with the same features, and the
+    # cached extractor maps new images as the fresh one does.
+    db = random_database(n_sequences=4, frames=40, size=16, seed=3)
+    held_out = (3,)
+    with tempfile.TemporaryDirectory(prefix="toolkit-check-") as folder:
+        space = fit_feature_space(db, _clone(extractor), exclude_os=held_out,
+                                  cache_dir=folder, progress=False)
+        again = fit_feature_space(db, _clone(extractor), exclude_os=held_out,
+                                  cache_dir=folder, progress=False)
+    n_out = _n_out(extractor, space.n_components)
+    assert space.features.shape == (len(db), n_out + 2), (
+        f"feature space shape {space.features.shape}, expected {(len(db), n_out + 2)}")
+    assert np.all(np.isfinite(space.features)), "non-finite values in the feature space"
+    name = type(extractor).name
+    assert space.column_names == [f"{name}{k}" for k in range(n_out)] + \
+        ["mouth_height", "mouth_width"], f"column names {space.column_names}"
+    np.testing.assert_array_equal(space.train_mask, ~np.isin(db.os, held_out))
+    i, j = consecutive_pairs(db.os, db.fn, space.train_mask)
+    step = np.median(np.linalg.norm(space.features[i] - space.features[j], axis=1))
+    assert abs(step - 1) < 1e-6, f"median consecutive training step {step}, not 1"
+    # the fit's own rows may differ from the out-of-sample map (LLE and UMAP place the
+    # training images themselves), but by less than one natural frame step (the median
+    # consecutive step, 1 here), or held-out frames would not be comparable with the
+    # candidates; rows in another order, or another space, fail this
+    train = np.flatnonzero(space.train_mask)
+    own = space.transform(db.images[train], db.geometry[train])
+    near = np.median(np.linalg.norm(own - space.features[train], axis=1))
+    assert near < 1, (
+        "the training rows of the fit lie far from the transform of the same images: "
+        f"median distance {near:.3g} natural frame steps; fit_transform must return the "
+        "rows of its input images, in order, in the space that transform maps to")
+    assert again.cache_hit, "the second fit_feature_space did not read the cached space"
+    np.testing.assert_array_equal(again.features, space.features,
+                                  err_msg="the cached space has other features")
+    test = db.os == held_out[0]
+    np.testing.assert_allclose(
+        again.transform(db.images[test], db.geometry[test]), space.features[test],
+        rtol=1e-6, atol=1e-9,
+        err_msg="the cached extractor maps the held-out images elsewhere than the fit did")
+
+
 #: Every check, in the order they run (cheap API checks first).
 CHECKS = (
+    check_name_and_version,
     check_entry_point_name,
     check_init_stores_params,
     check_set_params_round_trip,
@@ -290,6 +361,7 @@ CHECKS = (
     check_rejects_bad_images,
     check_fit_does_not_modify_input,
     check_transform_is_deterministic,
+    check_fit_feature_space,
 )
 
 
@@ -305,12 +377,14 @@ def feature_checks(extractor, entry_point_name=None):
     extractor : FeatureExtractor instance or class
         A class is instantiated with its defaults. Each check works on a clone.
     entry_point_name : str, optional
-        The name the plugin is registered under (default: looked up in the registry).
+        The name the plugin is registered under (default: looked up among the installed
+        plugins; ``check_entry_point_name`` skips when it is not installed).
 
     Yields
     ------
     functools.partial
-        Call with no arguments; ``check.func.__name__`` is the check's name.
+        Call with no arguments; ``check.func.__name__`` is the check's name. A check that
+        does not apply raises ``unittest.SkipTest``.
     """
     extractor = _instance(extractor)
     for check in CHECKS:
@@ -325,34 +399,63 @@ def check_name(check) -> str:
     return getattr(check, "func", check).__name__
 
 
+def _outcomes():
+    """Exception types that skip a check, and pytest's failure type (both BaseException)."""
+    skip, fail = [unittest.SkipTest], []
+    pytest = sys.modules.get("pytest")
+    if pytest is not None:
+        skip.append(pytest.skip.Exception)
+        fail.append(pytest.fail.Exception)
+    return tuple(skip), tuple(fail)
+
+
 def check_feature_extractor(extractor_or_class, entry_point_name=None, *,
-                            expected_failed_checks=None) -> list[str]:
-    """Run every conformance check on a feature extractor.
+                            expected_failed_checks=None, on_skip="warn") -> list[str]:
+    """Run every conformance check on a feature extractor and report all failures together.
 
     Parameters
     ----------
-    extractor_or_class : FeatureExtractor instance or class
+    extractor_or_class : feature extractor instance or class
+        A class is instantiated with its defaults.
     entry_point_name : str, optional
+        The name the plugin is registered under (default: looked up among the installed
+        plugins; when it is not installed, ``check_entry_point_name`` is skipped).
     expected_failed_checks : dict of {check name: reason}, optional
         Checks that are known to fail; they are run, and their failure is not an error.
+    on_skip : {'warn', None}, default 'warn'
+        'warn': a ``sklearn.exceptions.SkipTestWarning`` names each check that did not
+        apply, with the reason; None: skip silently.
 
     Returns
     -------
     list of str
-        Names of the checks that passed.
+        Names of the checks that passed (skipped checks are not among them).
 
     Raises
     ------
+    ValueError
+        If ``expected_failed_checks`` names a check that does not exist.
     AssertionError
         Listing every unexpected failure, with its message.
     """
     expected = dict(expected_failed_checks or {})
+    names = [c.__name__ for c in CHECKS]
+    unknown = sorted(set(expected) - set(names))
+    if unknown:
+        raise ValueError(f"expected_failed_checks names unknown checks {unknown}; the "
+                         f"checks are {', '.join(names)}")
+    if on_skip not in ("warn", None):
+        raise ValueError(f"on_skip must be 'warn' or None, got {on_skip!r}")
+    skip_types, fail_types = _outcomes()
     passed, failed = [], []
     for check in feature_checks(extractor_or_class, entry_point_name):
         name = check_name(check)
         try:
             check()
-        except Exception as e:  # noqa: BLE001 - collect every failure, report them together
+        except skip_types as e:
+            if on_skip == "warn":
+                warnings.warn(f"{name} skipped: {e}", SkipTestWarning, stacklevel=2)
+        except (Exception, *fail_types) as e:  # noqa: BLE001 - collect every failure
             if name not in expected:
                 failed.append(f"{name}: {type(e).__name__}: {e}")
         else:
