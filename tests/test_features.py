@@ -10,6 +10,7 @@ import warnings
 import numpy as np
 import pytest
 from sklearn.exceptions import NotFittedError
+from toolkit_plugins.lle import LLEFeatures
 from toolkit_plugins.pca import PCAFeatures
 
 from toolkit.data.database import Database
@@ -18,6 +19,7 @@ from toolkit.features import (
     FeatureSpace,
     check_images,
     consecutive_pairs,
+    fit_and_transform,
     fit_feature_space,
     median_step,
 )
@@ -104,6 +106,83 @@ def test_lle_space_fits_and_maps_held_out_frames(db, tmp_path):
     assert np.all(np.isfinite(s.features))
     np.testing.assert_allclose(s.features[s.train_mask][:, :4] * s.scale_total
                                * s.scale_extractor, s.extractor.embedding_, atol=1e-12)
+
+
+# --- extractors given as objects, and what their output must be --------------------------
+
+
+def test_an_extractor_instance_gives_the_space_its_name_and_parameters_give(db, tmp_path):
+    by_name = fit_feature_space(db, "pca", {"n_components": 5}, exclude_os=(3,),
+                                cache_dir=tmp_path)
+    mine = PCAFeatures(n_components=5)
+    by_object = fit_feature_space(db, mine, exclude_os=(3,), cache_dir=tmp_path)
+    assert by_object.cache_hit  # the same key: the same space
+    np.testing.assert_array_equal(by_object.features, by_name.features)
+    assert not hasattr(mine, "mean_"), "the caller's extractor must stay unfitted"
+    # a class, or an instance whose parameters `params` update
+    for spec in (PCAFeatures, PCAFeatures(n_components=2)):
+        s = fit_feature_space(db, spec, {"n_components": 3}, exclude_os=(3,),
+                              use_cache=False)
+        assert s.name == "pca" and s.params["n_components"] == 3 and s.dim == 5
+
+
+class _Nameless(PCAFeatures):
+    name = ""
+
+
+def test_an_extractor_without_a_name_is_refused(db):
+    with pytest.raises(ConfigError, match="_Nameless has no `name`"):
+        fit_feature_space(db, _Nameless(), use_cache=False)
+
+
+class _Wide(PCAFeatures):
+    """Claims n_components but returns one column more (from fit, or only from transform)."""
+
+    def __init__(self, n_components=3, when="fit"):
+        super().__init__(n_components=n_components)
+        self.when = when
+
+    def fit_transform(self, images, y=None, **fit_params):
+        y = PCAFeatures._transform(self.fit(images), images)
+        return np.concatenate([y, y[:, :1]], axis=1) if self.when == "fit" else y
+
+    def _transform(self, images):
+        y = super()._transform(images)
+        return np.concatenate([y, y[:, :1]], axis=1) if self.when == "transform" else y
+
+
+@pytest.mark.parametrize("when, message", [
+    ("fit", r"returned shape \(120, 4\) from fitting of 120 images; expected \(120, 3\)"),
+    ("transform", r"returned shape \(40, 4\) from transform of 40 images; expected \(40, 3\)"),
+])
+def test_output_of_another_width_than_n_components_is_refused(db, when, message):
+    with pytest.raises(ToolkitError, match=message):
+        fit_feature_space(db, _Wide(when=when), exclude_os=(3,), use_cache=False)
+
+
+class _FitAndTransformOnly:
+    """A transformer with fit and transform only, recording what was called."""
+
+    def __init__(self):
+        self.calls = []
+
+    def fit(self, images):
+        self.calls.append(("fit", len(images)))
+        return self
+
+    def transform(self, images):
+        self.calls.append(("transform", len(images)))
+        return images.reshape(len(images), -1)[:, :2].astype(np.int64)
+
+
+def test_fit_and_transform_uses_fit_transform_where_there_is_one():
+    images = random_database(n_sequences=1, frames=30).images
+    plain = _FitAndTransformOnly()
+    y = fit_and_transform(plain, images)
+    assert plain.calls == [("fit", 30), ("transform", 30)]
+    assert y.dtype == np.float64 and y.shape == (30, 2)
+    lle = LLEFeatures(n_components=2, n_neighbors=5)
+    np.testing.assert_array_equal(fit_and_transform(lle, images), lle.embedding_)
 
 
 # --- the cache ------------------------------------------------------------------------

@@ -301,10 +301,11 @@ def check_fit_feature_space(extractor):
     # Guarantees: the toolkit's own fit_feature_space (what `toolkit compare`, `train` and
     # `features fit` call) builds the extractor from its parameters, fits it on the
     # training sequences of a small database, maps the held-out sequence out of sample and
-    # scales the result; the space has one row of n_components + 2 finite, scaled numbers
-    # per sample, the training rows (from the fit) agree with the out-of-sample map of the
-    # same images to within a natural frame step, its cached copy (a pickle) is read back with the same features, and the
-    # cached extractor maps new images as the fresh one does.
+    # scales the result. The space has one row of n_components + 2 finite, scaled numbers
+    # per sample; the training rows (from the fit) agree with the out-of-sample map of the
+    # same images to within a natural frame step; its cached copy (a pickle) is read back
+    # with the same features, and the cached extractor maps new images as the fresh one
+    # does.
     db = random_database(n_sequences=4, frames=40, size=16, seed=3)
     held_out = (3,)
     with tempfile.TemporaryDirectory(prefix="toolkit-check-") as folder:
