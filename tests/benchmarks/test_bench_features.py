@@ -156,9 +156,8 @@ def test_bench_lle_quality_against_sklearn_exact_dense(benchmark, bench_db):
     from toolkit_plugins.lle import LLEFeatures
     from toolkit_plugins.pca import PCAFeatures
 
-    from toolkit.features.preprocessing import box_sums
-
     from toolkit.data.database import load_database
+    from toolkit.features.preprocessing import box_sums
 
     db = load_database(bench_db)
     n = 5000

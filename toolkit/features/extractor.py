@@ -84,9 +84,9 @@ class FeatureExtractor(TransformerMixin, BaseEstimator):
       (``pca0 .. pca11``).
     * The harness treats it like any other hyperparameter: it comes from the experiment
       config (``n_components = 8`` in a ``[features.params.lle]`` table), and it is part
-      of the feature-space cache key. :func:`~toolkit.features.fit_feature_space` refuses output
-      of another width, then appends mouth height and width, so a feature space has
-      ``n_components + 2`` columns named ``<name>0 ..``, ``mouth_height``,
+      of the feature-space cache key. :func:`~toolkit.features.fit_feature_space`
+      refuses output of another width, then appends mouth height and width, so a feature
+      space has ``n_components + 2`` columns named ``<name>0 ..``, ``mouth_height``,
       ``mouth_width``. The extractor block is scaled to natural frame steps as a whole, so
       ``n_components`` decides how much detail the concatenation cost sees, not how much
       the extractor weighs against the geometry.
