@@ -5,18 +5,12 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 from pathlib import Path
 
 from toolkit.evaluation.results import clean_json
 from toolkit.files import write_bytes_atomic, write_text_atomic
-
-_STYLE = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;}"
-          "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
-          "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
-          "th{background:#f0f0f0}td:first-child{text-align:left}"
-          "img{max-width:100%}p.note{color:#555;font-size:13px}")
+from toolkit.report.page import fig_png, html_page, html_table, md_table
 
 
 def _f(v, digits=3):
@@ -145,10 +139,7 @@ def _figure(res: dict) -> bytes | None:
             ax.axvline(ref, color="#999", lw=1, ls="--")
     ax.set_xlabel(xlabel)
     ax.grid(axis="x", alpha=0.3)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return fig_png(fig)
 
 
 def _intro(res: dict) -> list[str]:
@@ -180,8 +171,7 @@ def render_report(res: dict, out_dir) -> dict:
     if png is not None:
         md += ["![results](figures/survey.png)", ""]
     for name, header, rows, note in tables:
-        md += [f"## {name}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+        md += [f"## {name}", "", md_table(header, rows)]
         md += ["", note, ""] if note else [""]
     write_text_atomic(out / "report.md", "\n".join(md))
 
@@ -191,13 +181,8 @@ def render_report(res: dict, out_dir) -> dict:
         body.append(f"<img alt='results' src='data:image/png;base64,"
                     f"{base64.b64encode(png).decode()}'>")
     for name, header, rows, note in tables:
-        body.append(f"<h2>{e(name)}</h2><table><tr>"
-                    + "".join(f"<th>{e(str(h))}</th>" for h in header) + "</tr>"
-                    + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>"
-                              for r in rows) + "</table>")
+        body.append(f"<h2>{e(name)}</h2>" + html_table(header, rows))
         if note:
             body.append(f"<p class='note'>{e(note)}</p>")
-    page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
-            f"<style>{_STYLE}</style></head><body>" + "\n".join(body) + "</body></html>\n")
-    write_text_atomic(out / "report.html", page)
+    write_text_atomic(out / "report.html", html_page(title, body))
     return {"json": out / "results.json", "md": out / "report.md", "html": out / "report.html"}
