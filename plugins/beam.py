@@ -36,12 +36,12 @@ class BeamSelector(Selector):
             raise ConfigError(f"beam selector: width={W!r} is out of range; expected an "
                               "integer >= 1")
         T = lattice.n_steps
-        acc = lattice.target_costs(0, weighted=True).astype(np.float64)
+        acc = lattice.target_costs(0).astype(np.float64)
         beam = _best(acc, W)
         back = [None] * T
         for i in range(1, T):
             best, arg = lattice.best_transitions(i, acc[beam], prev=beam)
-            acc = best + lattice.target_costs(i, weighted=True)
+            acc = best + lattice.target_costs(i)
             back[i] = arg
             beam = _best(acc, W)
         pos = np.empty(T, dtype=np.int64)

@@ -24,8 +24,8 @@ class GreedySelector(Selector):
     def search(self, lattice) -> np.ndarray:
         T = lattice.n_steps
         pos = np.empty(T, dtype=np.int64)
-        pos[0] = int(np.argmin(lattice.target_costs(0, weighted=True)))
+        pos[0] = int(np.argmin(lattice.target_costs(0)))
         for i in range(1, T):
             cc = lattice.concat_costs(i, prev=pos[i - 1:i])[0]
-            pos[i] = int(np.argmin(cc + lattice.target_costs(i, weighted=True)))
+            pos[i] = int(np.argmin(cc + lattice.target_costs(i)))
         return pos

@@ -1,8 +1,9 @@
 """The ``viterbi`` selector: the exact minimum-cost path (SYSTEM.md section 3).
 
-``E_ij = min_k (E_{i-1,k} + alpha_c CC(U_{i-1,k}, U_ij)) + alpha_t TC_ij``, with the min-plus
-step done by :meth:`toolkit.selection.lattice.Lattice.best_transitions` (blocked, vectorised) and the
-backpointers kept as one integer array per step.
+``E_ij = min_k (E_{i-1,k} + alpha_c CC(U_{i-1,k}, U_ij)) + alpha_t TC_ij``, with the
+min-plus step done by :meth:`toolkit.selection.Lattice.best_transitions` (blocked, pruned
+exactly) and the backpointers kept as one integer array per step. Every cost the lattice
+returns is already weighted, so the sums are the objective itself.
 """
 
 from __future__ import annotations
@@ -28,11 +29,11 @@ class ViterbiSelector(Selector):
 
     def search(self, lattice) -> np.ndarray:
         T = lattice.n_steps
-        acc = lattice.target_costs(0, weighted=True).astype(np.float64)
+        acc = lattice.target_costs(0).astype(np.float64)
         back = [None] * T
         for i in range(1, T):
             best, arg = lattice.best_transitions(i, acc)
-            acc = best + lattice.target_costs(i, weighted=True)
+            acc = best + lattice.target_costs(i)
             back[i] = arg
         pos = np.empty(T, dtype=np.int64)
         pos[-1] = int(np.argmin(acc))

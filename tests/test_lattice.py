@@ -1,4 +1,5 @@
-"""The lattice: candidates, fallbacks, caps, and its fast cost paths against the definitions."""
+"""The lattice: candidates, fallbacks, caps, the weighting rule of its accessors, and its fast
+cost paths (min-plus kernel, neighbour tables) against the definitions."""
 
 import warnings
 
@@ -9,7 +10,13 @@ from toolkit.data.phones import DEFAULT_INVENTORY as INV
 from toolkit.errors import DatabaseError
 from toolkit.selection import costs
 from toolkit.selection.costs import CostParams
-from toolkit.selection.lattice import Lattice, build_lattice
+from toolkit.selection import (
+    build_lattice,
+    lattice_from_database,
+    minplus,
+    neighbours,
+    run_selector,
+)
 from toolkit.selection.targets import Targets, targets_from_phones
 from toolkit.testing.selectors import random_lattice, reference_concat_costs
 
@@ -42,16 +49,38 @@ def test_candidates_are_same_phone_samples_of_kept_sequences():
         want = np.flatnonzero((ph == INV.index(lab)) & ~np.isin(os_, [2, 4]))
         assert np.array_equal(c, want)
         assert lat.target_costs(i).shape == c.shape
+        assert lat.target_costs(i, weighted=False).shape == c.shape
     # consecutive same-phone targets share one candidate array
     assert lat.candidates(1) is lat.candidates(2)
     assert lat.candidate_set_id(1) == lat.candidate_set_id(2) != lat.candidate_set_id(3)
 
 
-def test_weighted_target_costs_apply_alpha_t():
+def test_every_accessor_is_weighted_by_default_and_raw_on_request():
     X, os_, fn, ph = _arrays()
-    lat = build_lattice(X, os_, fn, ph, _targets(["AA", "M"]), CostParams(alpha_t=2.5),
-                        dtype=np.float64)
-    np.testing.assert_allclose(lat.target_costs(1, weighted=True), 2.5 * lat.target_costs(1))
+    lat = build_lattice(X, os_, fn, ph, _targets(["AA", "M"]),
+                        CostParams(alpha_t=2.5, alpha_c=0.4), dtype=np.float64)
+    raw_tc = lat.target_costs(1, weighted=False)
+    np.testing.assert_allclose(lat.target_costs(1), 2.5 * raw_tc)
+    raw_cc, g, f = lat.concat_costs(1, weighted=False, parts=True)
+    np.testing.assert_allclose(raw_cc, g + f)
+    np.testing.assert_allclose(lat.concat_costs(1), 0.4 * raw_cc)
+    # best_transitions has no raw form: it adds the weighted CC to a weighted acc
+    acc = lat.target_costs(0)
+    best, arg = lat.best_transitions(1, acc)
+    np.testing.assert_allclose(best, (acc[:, None] + 0.4 * raw_cc).min(0))
+    # a path's breakdown is raw per step and weighted in total, like a Path
+    c = lat.path_costs([0, 0])
+    assert c["tc"][1] == raw_tc[0]
+    assert c["total"] == pytest.approx(2.5 * c["tc"].sum() + 0.4 * c["cc"].sum())
+
+
+def test_arrays_a_selector_reads_are_read_only():
+    # shared by every step and every selector: an in-place change must fail, not leak
+    X, os_, fn, ph = _arrays()
+    lat = build_lattice(X, os_, fn, ph, _targets(["AA", "AA"]))
+    for arr in (lat.candidates(0), lat.target_costs(0), lat.target_costs(0, weighted=False)):
+        with pytest.raises(ValueError, match="read-only"):
+            arr += 1
 
 
 def test_target_costs_equal_the_formula():
@@ -68,7 +97,7 @@ def test_target_costs_equal_the_formula():
     for i in range(5):
         c = lat.candidates(i)
         want = (v[None] * M[tctx[i][None, :], ctx[c]]).sum(1)
-        np.testing.assert_allclose(lat.target_costs(i), want)
+        np.testing.assert_allclose(lat.target_costs(i, weighted=False), want)
 
 
 def test_held_out_sequences_do_not_shape_m():
@@ -87,9 +116,9 @@ def test_max_candidates_keeps_the_lowest_target_costs():
     full = build_lattice(X, os_, fn, ph, t)
     cap = build_lattice(X, os_, fn, ph, t, CostParams(max_candidates=7))
     for i in range(4):
-        c, tc = cap.candidates(i), cap.target_costs(i)
+        c, tc = cap.candidates(i), cap.target_costs(i, weighted=False)
         assert len(c) == 7 and np.all(np.diff(c) > 0)
-        fc, ftc = full.candidates(i), full.target_costs(i)
+        fc, ftc = full.candidates(i), full.target_costs(i, weighted=False)
         assert np.isin(c, fc).all()
         assert tc.max() <= np.sort(ftc)[7]  # nothing cheaper was dropped
         np.testing.assert_allclose(tc, ftc[np.searchsorted(fc, c)])
@@ -170,15 +199,13 @@ def test_best_transitions_equal_the_dense_min_plus_product(dtype, tol):
 
 def test_pruned_blocked_transitions_equal_the_dense_product(monkeypatch):
     # bigger sets than random_lattice's, and tiny blocks, so pruning and blocking both act
-    import toolkit.selection.lattice as lattice_mod
-
     X, os_, fn, ph = _arrays(seed=5, n_seq=12, frames=40)
     t = _targets(["AA"] * 4 + ["M"] * 3 + ["SIL"] * 2)
     lat = build_lattice(X, os_, fn, ph, t, CostParams(n=2), dtype=np.float64)
     rng = np.random.default_rng(0)
-    monkeypatch.setattr(lattice_mod, "DIRECT_ELEMENTS", 0)
+    monkeypatch.setattr(minplus, "DIRECT_ELEMENTS", 0)
     for block in (7, 300, 1 << 16):
-        monkeypatch.setattr(lattice_mod, "BLOCK_ELEMENTS", block)
+        monkeypatch.setattr(minplus, "BLOCK_ELEMENTS", block)
         for i in range(1, lat.n_steps):
             S = reference_concat_costs(lat, i)
             for spread in (0.1, 30.0):  # tight and wide accumulated costs: little / much pruning
@@ -216,14 +243,14 @@ def test_path_costs_by_hand():
 def test_from_database_remaps_and_checks_fps(random_db):
     X = np.asarray(random_db.geometry, dtype=float)
     t = targets_from_phones(["AA", "M", "IY"], [0.08, 0.08, 0.08], random_db.fps, INV)
-    lat = Lattice.from_database(random_db, X, t, exclude_os=[0])
+    lat = lattice_from_database(random_db, X, t, exclude_os=[0])
     assert lat.n_steps == 6
     assert not np.isin(random_db.os[lat.candidates(0)], [0]).any()
     t2 = targets_from_phones(["AA"], [0.2], 50.0, INV)
     with pytest.raises(DatabaseError, match="50 fps"):
-        Lattice.from_database(random_db, X, t2)
+        lattice_from_database(random_db, X, t2)
     with pytest.raises(DatabaseError, match=f"{len(X) - 1} feature vectors for the {len(X)}"):
-        Lattice.from_database(random_db, X[:-1], t)
+        lattice_from_database(random_db, X[:-1], t)
 
 
 def test_float32_lattice_reports_exact_path_costs():
@@ -242,18 +269,32 @@ def test_neighbour_tables_built_in_chunks_and_evicted_give_the_same_path(monkeyp
     # long utterances build the tables a few steps at a time and drop old ones
     from toolkit_plugins.viterbi import ViterbiSelector
 
-    import toolkit.selection.lattice as lattice_mod
-
     X, os_, fn, ph = _arrays(seed=2, n_seq=8, frames=40)
     t = Targets(ph[os_ == 0], 25.0, INV)
     prm = CostParams(max_candidates=6)
-    ref = ViterbiSelector().select(build_lattice(X, os_, fn, ph, t, prm, exclude_os=[0]))
-    monkeypatch.setattr(lattice_mod, "SPARSE_STEPS", 3)
-    monkeypatch.setattr(lattice_mod, "SPARSE_ROWS", 10)
+    ref = run_selector(ViterbiSelector(), build_lattice(X, os_, fn, ph, t, prm, exclude_os=[0]))
+    monkeypatch.setattr(neighbours, "SPARSE_STEPS", 3)
+    monkeypatch.setattr(neighbours, "SPARSE_ROWS", 10)
     lat = build_lattice(X, os_, fn, ph, t, prm, exclude_os=[0])
-    got = ViterbiSelector().select(lat)
+    got = run_selector(ViterbiSelector(), lat)
     assert np.array_equal(got.indices, ref.indices) and got.total == ref.total
-    assert lat._sparse_rows <= 10 + 3 * 6 and len(lat._sparse_cache) < lat.n_steps - 1
+    tables = lat._neighbours
+    assert tables.n_rows <= 10 + 3 * 6 and len(tables) < lat.n_steps - 1
     # tables dropped earlier are rebuilt on demand, identically
     cc = lat.concat_costs(1)
     np.testing.assert_allclose(cc, reference_concat_costs(lat, 1), rtol=2e-4, atol=2e-4)
+
+
+def test_neighbour_table_finds_every_same_sequence_frame_offset():
+    rng = np.random.default_rng(4)
+    os_ = np.repeat(np.arange(4), 12)
+    fn = np.concatenate([np.cumsum(rng.choice([1, 1, 2], size=12)) for _ in range(4)])
+    perm = rng.permutation(len(os_))  # samples in no particular order
+    os_, fn = os_[perm], fn[perm]
+    deltas = np.array([-2, -1, 0, 1, 2, 3])
+    nbr = neighbours.neighbour_table(os_, fn, deltas)
+    N = len(os_)
+    for j in range(N):
+        for c, dl in enumerate(deltas):
+            hit = np.flatnonzero((os_ == os_[j]) & (fn == fn[j] - dl))
+            assert nbr[j, c] == (hit[0] if hit.size else N)

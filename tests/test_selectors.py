@@ -1,4 +1,8 @@
-"""Selectors: conformance (against brute force), their relations, synthesise, and the CLI."""
+"""Selectors: conformance (against brute force), the checks failing when they should,
+run_selector's fairness, their relations, synthesise, and the CLI."""
+
+import time
+import unittest
 
 import numpy as np
 import pytest
@@ -8,13 +12,18 @@ from toolkit_plugins.beam import BeamSelector
 from toolkit_plugins.greedy import GreedySelector
 from toolkit_plugins.viterbi import ViterbiSelector
 
-from toolkit.errors import PluginError
+from toolkit import SELECTORS_GROUP, registry
+from toolkit.errors import ConfigError, PluginError
 from toolkit.registry import get_selector
-from toolkit.selection import Path, Selector, synthesise
+from toolkit.selection import Path, Selector, lattice_from_database, neighbours, run_selector
+from toolkit.selection import synthesise
 from toolkit.testing import parametrize_with_checks
 from toolkit.testing.selectors import (
     brute_force_path,
     check_selector,
+    check_selector_entry_point_name,
+    check_selector_imports_no_heavy_library,
+    check_selector_init_stores_params,
     check_selector_matches_brute_force,
     check_selector_never_beats_brute_force,
     check_selector_reports_lattice_costs,
@@ -103,11 +112,161 @@ def test_checks_catch_a_misreported_cost():
     with pytest.raises(AssertionError, match="total"):
         check_selector_reports_lattice_costs(_Liar())
     with pytest.raises(AssertionError, match="below the minimum"):
-        check_selector_never_beats_brute_force(_Liar())
+        check_selector_never_beats_brute_force(_Liar(), exact=False)
 
 
-def test_check_selector_accepts_a_class():
-    check_selector(GreedySelector)
+def test_breaking_the_neighbour_fix_up_makes_the_exact_check_fail(monkeypatch):
+    # without the same-sequence neighbours every pair is priced as a jump: the lattice's
+    # Viterbi then optimises the wrong objective, and brute force (which prices pairs from
+    # the definitions) finds cheaper paths
+    def no_neighbours(os, fn, deltas):
+        return np.full((len(os), len(deltas)), len(os), dtype=np.int64)
+
+    monkeypatch.setattr(neighbours, "neighbour_table", no_neighbours)
+    with pytest.raises(AssertionError, match="brute force finds"):
+        check_selector_matches_brute_force(ViterbiSelector())
+
+
+def test_check_selector_accepts_a_class_and_skips_what_does_not_apply():
+    res = {r.name: r for r in check_selector(GreedySelector)}
+    assert res["check_selector_matches_brute_force"].status == "skipped"
+    assert "approximate" in res["check_selector_matches_brute_force"].message
+    assert res["check_selector_never_beats_brute_force"].status == "passed"
+    assert sum(r.status == "passed" for r in res.values()) == len(res) - 1
+    exact = {r.name: r.status for r in check_selector(ViterbiSelector(), "viterbi")}
+    assert exact["check_selector_matches_brute_force"] == "passed"
+    assert exact["check_selector_never_beats_brute_force"] == "skipped"
+
+
+def test_a_check_that_does_not_apply_raises_skip_test():
+    checks = {c.func.__name__: c for c in selector_checks(BeamSelector())}
+    with pytest.raises(unittest.SkipTest, match="approximate"):
+        checks["check_selector_matches_brute_force"]()
+    checks = {c.func.__name__: c for c in selector_checks(ViterbiSelector())}
+    with pytest.raises(unittest.SkipTest, match="exact"):
+        checks["check_selector_never_beats_brute_force"]()
+
+
+class _Loose(Selector):
+    """Claims to be exact, takes the first candidate, and changes its parameter in __init__."""
+
+    name = "Loose"
+    exact = True
+
+    def __init__(self, width=4.0):
+        self.width = int(width)
+
+    def search(self, lattice):
+        return np.zeros(lattice.n_steps, dtype=np.int64)
+
+
+def test_check_selector_reports_every_failure_together():
+    with pytest.raises(AssertionError) as err:
+        check_selector(_Loose())
+    msg = str(err.value)
+    assert "_Loose fails 4 conformance check(s)" in msg
+    for name in ("check_selector_entry_point_name", "check_selector_init_stores_params",
+                 "check_selector_matches_brute_force", "check_selector_one_step_lattice"):
+        assert name in msg
+    assert "must be lower case" in msg and "unchanged" in msg and "brute force finds" in msg
+    assert "lowest weighted target cost" in msg
+
+
+def test_expected_failed_checks_are_run_and_recorded_not_raised():
+    expected = {"check_selector_entry_point_name": "upper-case on purpose",
+                "check_selector_init_stores_params": "casts its width",
+                "check_selector_matches_brute_force": "a deliberately wrong selector",
+                "check_selector_one_step_lattice": "as wrong on one step"}
+    res = {r.name: r.status for r in check_selector(_Loose(), expected_failed_checks=expected)}
+    assert {k for k, v in res.items() if v == "xfail"} == set(expected)
+    assert res["check_selector_never_beats_brute_force"] == "skipped"
+    marks = parametrize_with_checks([_Loose()], expected_failed_checks=expected)
+    params = {p.id: p for p in marks.args[1]}
+    assert [m.name for m in params["check_selector_init_stores_params"].marks] == ["xfail"]
+    assert params["check_selector_init_stores_params"].marks[0].kwargs["reason"] == \
+        "casts its width"
+    assert not params["check_selector_deterministic"].marks
+
+
+def test_entry_point_name_check_compares_with_the_registration():
+    check_selector_entry_point_name(GreedySelector())  # registered as "greedy"
+    with pytest.raises(AssertionError, match="entry point is named 'greed'"):
+        check_selector_entry_point_name(GreedySelector(), entry_point_name="greed")
+    # registered under another name: discovery refuses it, the check still finds and names it
+    registry.register_entry_point(SELECTORS_GROUP, "renamed", f"{__name__}:_FirstCandidate")
+    try:
+        with pytest.warns(RuntimeWarning, match="renamed"):
+            registry.discover(SELECTORS_GROUP)
+        with pytest.raises(AssertionError, match="name is 'first' but its entry point is "
+                                                 "named 'renamed'"):
+            check_selector_entry_point_name(_FirstCandidate())
+    finally:
+        registry.unregister_entry_point(SELECTORS_GROUP, "renamed")
+
+
+def test_init_check_catches_a_changed_parameter():
+    with pytest.raises(AssertionError, match="must store 'width' unchanged"):
+        check_selector_init_stores_params(_Loose())
+
+
+def test_heavy_import_check_catches_a_module_level_heavy_import(tmp_path, monkeypatch):
+    (tmp_path / "heavy_selector.py").write_text(
+        "import matplotlib\n"
+        "from toolkit_plugins.greedy import GreedySelector\n\n\n"
+        "class Heavy(GreedySelector):\n"
+        "    name = 'heavy'\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import heavy_selector
+
+    with pytest.raises(AssertionError, match=r"imports \['matplotlib'\]"):
+        check_selector_imports_no_heavy_library(heavy_selector.Heavy())
+    check_selector_imports_no_heavy_library(GreedySelector())
+
+
+# --- run_selector: the conditions of every comparison -----------------------------------
+class _Sleepy(GreedySelector):
+    """Overrides select, sleeps, and claims it took no time."""
+
+    name = "sleepy"
+
+    def select(self, lattice):
+        from threadpoolctl import threadpool_info
+
+        time.sleep(0.05)
+        self.seen_threads = [i["num_threads"] for i in threadpool_info()
+                             if i["user_api"] == "blas"]
+        path = super().select(lattice)
+        path.seconds = 0.0
+        return path
+
+
+def test_run_selector_times_and_limits_threads_whatever_select_does():
+    sel = _Sleepy()
+    path = run_selector(sel, random_lattice(0, n_steps=3))
+    assert path.seconds >= 0.05
+    assert sel.seen_threads and set(sel.seen_threads) == {1}
+
+
+def test_run_selector_refuses_what_is_not_a_path():
+    class NotAPath(GreedySelector):
+        name = "notapath"
+
+        def select(self, lattice):
+            return self.search(lattice)
+
+    class Short(GreedySelector):
+        name = "short"
+
+        def select(self, lattice):
+            p = super().select(lattice)
+            p.indices = p.indices[:-1]
+            return p
+
+    lat = random_lattice(0, n_steps=3)
+    with pytest.raises(PluginError, match="'notapath': select\\(\\) returned ndarray"):
+        run_selector(NotAPath(), lat)
+    with pytest.raises(PluginError, match="path of 2 samples for 3 target frames"):
+        run_selector(Short(), lat)
 
 
 def test_selector_without_init_has_no_params_and_args_are_refused():
@@ -125,11 +284,18 @@ def test_selector_without_init_has_no_params_and_args_are_refused():
         Star().get_params()
 
 
-def test_selector_params_are_stored_unchanged():
+def test_selectors_are_scikit_learn_estimators():
+    from sklearn.base import BaseEstimator, clone
+
     b = BeamSelector(width=7)
-    assert b.get_params() == {"width": 7}
+    assert isinstance(b, BaseEstimator)
+    assert b.get_params() == b.get_params(deep=False) == {"width": 7}
     assert repr(b) == "BeamSelector(width=7)"
-    with pytest.raises(Exception, match="unknown parameter 'depth'"):
+    c = clone(b)
+    assert c is not b and c.width == 7 and type(c) is BeamSelector
+    assert b.set_params(width=3) is b and b.width == 3
+    with pytest.raises(ConfigError, match="unknown parameter 'depth' for selector 'beam'; "
+                                          "valid: width"):
         b.set_params(depth=3)
 
 
@@ -167,12 +333,11 @@ def test_synthesise_holds_out_the_target_sequence(random_db):
 def test_synthesise_with_own_frames_is_at_most_the_recording_cost(random_db):
     X = _features(random_db)
     path = synthesise(random_db, X, 1, allow_own=True)
-    from toolkit.selection.lattice import Lattice
     from toolkit.selection.targets import targets_from_alignment
 
     t = targets_from_alignment(random_db.alignment(1), random_db.fps, random_db.inventory,
                                n_frames=len(random_db.sequence_indices(1)))
-    lat = Lattice.from_database(random_db, X, t)
+    lat = lattice_from_database(random_db, X, t)
     own = lat.path_costs(lat.positions_of(random_db.sequence_indices(1)))
     assert path.total <= own["total"] + 1e-6
     assert own["g"].sum() == 0.0  # the recording itself is one natural run

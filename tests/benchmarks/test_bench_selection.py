@@ -13,6 +13,9 @@ with 12 PCA components plus the mouth geometry, scaled to natural frame steps; w
 file is absent, the built-in speaker is generated at 20000 frames (once, in
 ``~/.cache/toolkit/bench``).
 
+Selectors run through ``toolkit.selection.run_selector``, as in a comparison (its one-BLAS-thread
+limit included).
+
 Run: ``pytest tests/benchmarks/test_bench_selection.py --benchmarks -s``.
 """
 
@@ -24,9 +27,13 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from toolkit.selection.costs import CostParams
-from toolkit.selection.lattice import build_lattice
-from toolkit.selection.targets import Targets, targets_from_alignment
+from toolkit.selection import (
+    CostParams,
+    Targets,
+    build_lattice,
+    run_selector,
+    targets_from_alignment,
+)
 
 pytest.importorskip("pytest_benchmark")
 
@@ -135,9 +142,9 @@ def test_bench_select(benchmark, case, name, params, k):
     with _one_thread():
         lat = _lattice(case, k)
         rounds = 3 if (k is None and name == "viterbi") else 7
-        benchmark.pedantic(sel.select, args=(lat,), rounds=rounds, iterations=1,
+        benchmark.pedantic(run_selector, args=(sel, lat), rounds=rounds, iterations=1,
                            warmup_rounds=1)
-        peak = _peak_mb(lambda: sel.select(lat))
+        peak = _peak_mb(lambda: run_selector(sel, lat))
     _report(benchmark, f"{name} k={k}", case["targets"].duration, peak, lat)
 
 
@@ -146,7 +153,7 @@ def test_bench_lattice_plus_viterbi(benchmark, case, k):
     from toolkit_plugins.viterbi import ViterbiSelector
 
     def run():
-        return ViterbiSelector().select(_lattice(case, k))
+        return run_selector(ViterbiSelector(), _lattice(case, k))
 
     with _one_thread():
         benchmark.pedantic(run, rounds=3, iterations=1, warmup_rounds=1)

@@ -2,19 +2,24 @@
 :class:`Selector` contract of selector plugins and the :class:`Path` it returns.
 
     Targets (one phone per frame) -> Lattice (candidates, target and concatenation costs)
-        -> Selector.select -> Path (selected samples and their cost breakdown)
+        -> run_selector(selector, lattice) -> Path (selected samples, cost breakdown, time)
 
-Plugin authors subclass ``toolkit.selection.Selector`` and read only the lattice's public
-methods (plugins/README.md has the table).
+Modules: ``targets``, ``costs`` (the definitions), ``build`` (candidates and target costs),
+``lattice`` (the query API a selector reads), ``minplus`` (the pruned min-plus step),
+``neighbours`` (the same-sequence fix-up), ``selector`` (the contract, ``run_selector``,
+``synthesise``). Plugin authors subclass ``toolkit.selection.Selector`` and read only the
+lattice's public methods (plugins/README.md has the table).
 """
 
+from toolkit.selection.build import build_lattice, lattice_from_database
 from toolkit.selection.costs import CostParams
-from toolkit.selection.lattice import Lattice, build_lattice
+from toolkit.selection.lattice import Lattice
 from toolkit.selection.selector import (
            Path,
            Selector,
            make_selector,
            path_cost,
+           run_selector,
            synthesise,
 )
 from toolkit.selection.targets import (
@@ -24,5 +29,5 @@ from toolkit.selection.targets import (
 )
 
 __all__ = ["CostParams", "Lattice", "Path", "Selector", "Targets", "build_lattice",
-           "make_selector", "path_cost", "synthesise", "targets_from_alignment",
-           "targets_from_phones"]
+           "lattice_from_database", "make_selector", "path_cost", "run_selector",
+           "synthesise", "targets_from_alignment", "targets_from_phones"]

@@ -1,11 +1,13 @@
-"""Unit selection: the Selector plugin contract, the Path it returns, and ``synthesise``,
-which turns a recorded sequence (held out) or arbitrary targets into a selected path.
+"""Unit selection: the Selector plugin contract, the Path it returns, :func:`run_selector`
+(the one way a selector is run) and ``synthesise``, which turns a recorded sequence (held
+out) or arbitrary targets into a selected path.
 
-A selector receives a :class:`~toolkit.selection.lattice.Lattice` and returns one candidate per target
-frame. It never computes costs itself: the lattice does, and :meth:`Path.from_positions`
-prices the chosen path with the lattice's one exact definition, so paths of different
-selectors (and of the brute-force reference in :mod:`toolkit.testing.selectors`) compare
-fairly.
+A selector receives a :class:`~toolkit.selection.Lattice` and returns one candidate per
+target frame. It never computes costs itself: the lattice does, and
+:meth:`Path.from_positions` prices the chosen path with the lattice's one exact definition,
+so paths of different selectors (and of the brute-force reference in
+:mod:`toolkit.testing.selectors`) compare fairly. Nor does it time itself or set its own
+threads: :func:`run_selector` does both, the same for every selector.
 """
 
 from __future__ import annotations
@@ -15,6 +17,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from sklearn.base import BaseEstimator
+
+from toolkit.errors import ConfigError, PluginError
+from toolkit.registry import get_selector
+from toolkit.selection.build import lattice_from_database
+from toolkit.selection.costs import CostParams
+from toolkit.selection.targets import targets_from_alignment
 
 
 @dataclass
@@ -33,7 +42,8 @@ class Path:
     selector : str
         Name of the selector that chose it.
     seconds : float
-        Wall-clock time of the selection (lattice construction excluded).
+        Wall-clock time of the selection, measured by :func:`run_selector` (lattice
+        construction excluded).
     positions : ndarray of shape (T,), int
         Candidate position per step (``lattice.candidates(i)[positions[i]] == indices[i]``).
     os, fn : ndarray of shape (T,), int
@@ -107,14 +117,19 @@ class Path:
                 for s, e in zip(starts, stops)]
 
 
-class Selector:
+class Selector(BaseEstimator):
     """Base class of unit-selection plugins (entry-point group ``toolkit.selectors``).
 
-    Subclasses set the class attributes ``name`` (equal to the entry-point name),
-    ``version`` and ``exact`` (True if the selector finds the minimum-cost path, which the
-    conformance checks then hold it to), take their hyperparameters as explicit keyword
-    arguments of ``__init__`` stored unchanged, and implement :meth:`search`. A selector
-    may instead override :meth:`select` itself, as long as it returns a :class:`Path`.
+    Subclasses set the class attributes ``name`` (lower case, equal to the entry-point
+    name), ``version`` (a string) and ``exact`` (True if the selector finds the minimum-cost
+    path, which the conformance checks then hold it to), take their hyperparameters as
+    explicit keyword arguments of ``__init__`` stored unchanged (scikit-learn's
+    ``BaseEstimator`` conventions: ``get_params(deep=...)``, ``set_params`` and
+    ``sklearn.base.clone`` read the signature), and implement :meth:`search`. A selector may
+    instead override :meth:`select` itself, as long as it returns a :class:`Path`.
+
+    The toolkit never calls ``select`` directly: :func:`run_selector` does, with one BLAS
+    thread and its own clock, so no selector can change the conditions it is compared under.
     """
 
     name: str = ""
@@ -122,57 +137,76 @@ class Selector:
     exact: bool = False
 
     @classmethod
-    def _param_names(cls) -> list:
-        if cls.__init__ is object.__init__:
-            return []
-        sig = inspect.signature(cls.__init__)
-        names = []
-        for p in sig.parameters.values():
-            if p.name == "self":
-                continue
-            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-                raise TypeError(f"{cls.__qualname__}.__init__ must take explicit keyword "
-                                "arguments, not *args or **kwargs")
-            names.append(p.name)
-        return names
-
-    def get_params(self) -> dict:
-        """Hyperparameters as passed to ``__init__`` (read from its signature)."""
-        return {k: getattr(self, k) for k in self._param_names()}
+    def _get_param_names(cls) -> list:
+        # scikit-learn's reading of the __init__ signature, refusing **kwargs too: a
+        # parameter that is not named cannot be recorded, cloned or set
+        if cls.__init__ is not object.__init__:
+            for p in inspect.signature(cls.__init__).parameters.values():
+                if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                    raise TypeError(f"{cls.__qualname__}.__init__ must take explicit keyword "
+                                    "arguments, not *args or **kwargs")
+        return super()._get_param_names()
 
     def set_params(self, **params) -> "Selector":
-        valid = self._param_names()
-        for k, v in params.items():
-            if k not in valid:
-                from toolkit.errors import ConfigError
-
+        """Set hyperparameters by name (as ``__init__`` takes them); returns the selector."""
+        valid = self._get_param_names()
+        for k in params:
+            if k.partition("__")[0] not in valid:
                 raise ConfigError(f"unknown parameter {k!r} for selector {self.name!r}; "
                                   f"valid: {', '.join(valid) or 'none'}")
-            setattr(self, k, v)
-        return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"{type(self).__name__}({args})"
+        return super().set_params(**params)
 
     def search(self, lattice) -> np.ndarray:
         """Return one candidate position per step, shape ``(T,)`` int."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__qualname__} must implement search(lattice) "
+                                  "or select(lattice)")
 
     def select(self, lattice) -> Path:
-        """Choose one candidate per target frame of ``lattice``; the timed entry point.
+        """Choose one candidate per target frame of ``lattice``: :meth:`search`, priced by the
+        lattice (:meth:`Path.from_positions`). Call it through :func:`run_selector`."""
+        return Path.from_positions(lattice, self.search(lattice), selector=self.name)
 
-        The search runs with one BLAS thread: its matrix products have an inner dimension of
-        d + 2 (about 16), where a threaded BLAS only adds overhead (measured 5-7x slower on a
-        busy 2-core machine).
-        """
-        from threadpoolctl import threadpool_limits
 
-        with threadpool_limits(limits=1, user_api="blas"):
-            t0 = time.perf_counter()
-            positions = self.search(lattice)
-            seconds = time.perf_counter() - t0
-        return Path.from_positions(lattice, positions, selector=self.name, seconds=seconds)
+def run_selector(selector, lattice) -> Path:
+    """Run ``selector`` on ``lattice`` under the conditions every comparison shares.
+
+    The one way the toolkit runs a selector (``synthesise``, ``compare``, ``train``,
+    ``animate`` and the conformance checks): ``selector.select(lattice)`` with one BLAS thread,
+    timed here, so a selector that overrides ``select`` cannot change either. One thread,
+    because the search's matrix products have an inner dimension of d + 2 (about 16), where a
+    threaded BLAS only adds overhead (measured 5-7x slower on a busy 2-core machine).
+
+    Parameters
+    ----------
+    selector : Selector
+        Or any object with ``name`` and ``select(lattice) -> Path``.
+    lattice : Lattice
+
+    Returns
+    -------
+    Path
+        With ``seconds`` the wall-clock time of ``select`` (lattice construction excluded).
+
+    Raises
+    ------
+    PluginError
+        If ``select`` returns something other than a :class:`Path` of one sample per step.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        t0 = time.perf_counter()
+        path = selector.select(lattice)
+        seconds = time.perf_counter() - t0
+    name = getattr(selector, "name", type(selector).__name__)
+    if not isinstance(path, Path):
+        raise PluginError(f"selector {name!r}: select() returned {type(path).__name__}, not a "
+                          "toolkit.selection.Path (build it with Path.from_positions)")
+    if len(path) != lattice.n_steps:
+        raise PluginError(f"selector {name!r}: select() returned a path of {len(path)} "
+                          f"samples for {lattice.n_steps} target frames")
+    path.seconds = seconds
+    return path
 
 
 def path_cost(lattice, positions) -> float:
@@ -183,8 +217,6 @@ def path_cost(lattice, positions) -> float:
 def make_selector(selector, **params) -> Selector:
     """A selector instance from a name (through the registry), a class or an instance."""
     if isinstance(selector, str):
-        from toolkit.registry import get_selector
-
         return get_selector(selector)(**params)
     if isinstance(selector, type):
         return selector(**params)
@@ -226,10 +258,6 @@ def synthesise(db, features, target_os=None, *, alignment=None, targets=None,
         With ``info["lattice_seconds"]`` the lattice construction time and
         ``info["target_os"]`` the sequence (or None).
     """
-    from toolkit.selection.costs import CostParams
-    from toolkit.selection.lattice import Lattice
-    from toolkit.selection.targets import targets_from_alignment
-
     given = sum(x is not None for x in (target_os, alignment, targets))
     if given != 1:
         raise ValueError("give exactly one of target_os, alignment or targets")
@@ -250,9 +278,9 @@ def synthesise(db, features, target_os=None, *, alignment=None, targets=None,
         targets = targets_from_alignment(alignment, db.fps, db.inventory)
     sel = make_selector(selector, **(selector_params or {}))
     t0 = time.perf_counter()
-    lat = Lattice.from_database(db, features, targets, params, exclude_os=sorted(excl))
+    lat = lattice_from_database(db, features, targets, params, exclude_os=sorted(excl))
     t_lat = time.perf_counter() - t0
-    path = sel.select(lat)
+    path = run_selector(sel, lat)
     path.info.update({"lattice_seconds": t_lat, "target_os": os_id,
                       "exclude_os": sorted(excl), "n_candidates":
                       [lat.n_candidates(i) for i in range(lat.n_steps)]})

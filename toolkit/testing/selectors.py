@@ -1,19 +1,38 @@
 """Conformance checks for selector plugins, and the brute-force reference they use.
 
-``check_selector(selector)`` runs every check; ``selector_checks(selector)`` yields them one
-by one (``functools.partial`` objects whose ``func.__name__`` is the check's name) for
-``toolkit.testing.parametrize_with_checks``. Every check starts from a fresh clone of the
-selector (same class, same ``get_params()``) and opens with a comment stating its guarantee.
+Every guarantee a :class:`~toolkit.selection.Selector` plugin must keep is one ``check_*``
+function here, which starts from a clone of the selector, runs it the way the toolkit does
+(:func:`toolkit.selection.run_selector`) and opens with a comment stating what it guarantees.
+:func:`selector_checks` yields them bound to one selector (``functools.partial``; call it with
+no arguments), :func:`check_selector` runs them all and reports every failure together, and
+:func:`toolkit.testing.parametrize_with_checks` makes one pytest test of each.
 
 A selector declares ``exact = True`` when it claims the minimum-cost path; it is then held
-to brute-force enumeration. Every selector must never report a cost below brute force.
+to brute-force enumeration. An approximate one must never report a cost below brute force.
+A check that does not apply to a selector (equality with brute force for an approximate
+one, the lower bound for an exact one, which equality already implies) raises
+``unittest.SkipTest``: pytest reports it as skipped, :func:`check_selector` as ``"skipped"``.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
+import unittest
+import warnings
+from typing import NamedTuple
 
 import numpy as np
+from sklearn.base import clone
+
+from toolkit import SELECTORS_GROUP
+from toolkit.errors import ToolkitError
+from toolkit.registry import discover
+from toolkit.selection import Path, run_selector
+from toolkit.selection.build import build_lattice
+from toolkit.selection.costs import CostParams, f_cost, g_cost
+from toolkit.selection.targets import Targets
+from toolkit.testing.features import check_module_imports_no_heavy_library
 
 #: Relative tolerance of cost comparisons (the lattice's search precision is float32).
 RTOL = 1e-5
@@ -47,10 +66,6 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
     Lattice
         With at most a few thousand paths, so that enumeration is instant.
     """
-    from toolkit.selection.costs import CostParams
-    from toolkit.selection.lattice import build_lattice
-    from toolkit.selection.targets import Targets
-
     rng = np.random.default_rng(rng)
     n_steps = int(rng.integers(1, 6)) if n_steps is None else n_steps
     n_sequences = int(rng.integers(1, 4)) if n_sequences is None else n_sequences
@@ -95,8 +110,6 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
     if cap is None or cap > 4:
         per = 4 if n_steps > 3 else 6
         params = params.replace(max_candidates=per if cap is None else min(cap, per))
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # fallbacks of absent phones
         return build_lattice(X, os_, fn, ph, targets, params, inventory=inventory,
@@ -106,11 +119,11 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
 def reference_concat_costs(lattice, i) -> np.ndarray:
     """``alpha_c * (g + f)`` between all candidates of steps ``i-1`` and ``i``, float64.
 
-    Straight from :func:`toolkit.selection.costs.g_cost` and :func:`toolkit.selection.costs.f_cost` on every
-    pair, independent of the lattice's fast paths: the reference they are checked against.
+    Straight from :func:`toolkit.selection.costs.g_cost` and
+    :func:`toolkit.selection.costs.f_cost` on every pair, independent of the lattice's fast
+    paths (matrix-product distances, neighbour tables, pruning): the reference they are
+    checked against.
     """
-    from toolkit.selection.costs import f_cost, g_cost
-
     a = lattice.candidates(i - 1)[:, None]
     b = lattice.candidates(i)[None, :]
     X = np.asarray(lattice.features, dtype=np.float64)
@@ -123,9 +136,10 @@ def brute_force_path(lattice):
     """The minimum-cost path by enumerating every path (small lattices only).
 
     Concatenation costs come from :func:`reference_concat_costs` (the definitions in
-    :mod:`toolkit.selection.costs` applied pair by pair), not from the lattice's vectorised methods,
-    so a selector using those is checked against an independent computation. Ties go to the
-    lexicographically smallest positions.
+    :mod:`toolkit.selection.costs` applied pair by pair), not from the lattice's vectorised
+    methods, so a selector using those is checked against an independent computation; the
+    target costs are the lattice's weighted ones. Ties go to the lexicographically smallest
+    positions.
 
     Returns
     -------
@@ -137,12 +151,11 @@ def brute_force_path(lattice):
     sizes = [lattice.n_candidates(i) for i in range(T)]
     if int(np.prod(sizes, dtype=float)) > 2_000_000:
         raise ValueError(f"lattice too large to enumerate ({sizes} candidates)")
-    a_t = lattice.params.alpha_t
-    E = a_t * lattice.target_costs(0).astype(np.float64)
+    E = np.array(lattice.target_costs(0), dtype=np.float64)  # alpha_t * TC
     for i in range(1, T):
         cc = reference_concat_costs(lattice, i)
         E = (E[..., None] + cc.reshape((1,) * (i - 1) + cc.shape)
-             + a_t * lattice.target_costs(i).astype(np.float64))
+             + np.asarray(lattice.target_costs(i), dtype=np.float64))
     flat = int(np.argmin(E))
     return np.array(np.unravel_index(flat, E.shape), dtype=np.int64).reshape(T), E
 
@@ -150,11 +163,15 @@ def brute_force_path(lattice):
 def _clone(selector):
     if isinstance(selector, type):
         return selector()
-    return type(selector)(**selector.get_params())
+    return clone(selector)
 
 
 def _is_exact(selector, exact):
     return bool(getattr(selector, "exact", False)) if exact is None else bool(exact)
+
+
+def _label(selector) -> str:
+    return str(getattr(selector, "name", "") or type(selector).__name__)
 
 
 def _lattices(seed, count, mixed=False, **kw):
@@ -176,17 +193,105 @@ def _rtol(lattice):
     return 1e-4 if lattice.dtype == np.float32 else RTOL
 
 
-# ------------------------------------------------------------------------------------------
-# The checks
-# ------------------------------------------------------------------------------------------
-def check_selector_returns_valid_path(selector, exact=None):
-    # Guarantee: select() returns a Path with one sample per target, each a candidate of its
-    # step, per-step arrays of length T, cc[0] = g[0] = f[0] = 0, the selector's name and a
-    # non-negative time.
-    from toolkit.selection import Path
+def _same_params(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(a[k] is b[k] or a[k] == b[k] for k in a)
 
+
+def _entry_point_of(cls):
+    """The name ``cls`` is registered under in ``toolkit.selectors`` (None if it is not),
+    matched by class or, for a registration that failed validation, by ``module:Class``."""
+    value = f"{cls.__module__}:{cls.__qualname__}"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # other plugins' load failures
+        found = discover(SELECTORS_GROUP)
+    for name, info in found.items():
+        if info.cls is cls or info.value == value:
+            return name
+    return None
+
+
+# ------------------------------------------------------------------------------------------
+# The checks: the API first (cheap), then the search against brute force
+# ------------------------------------------------------------------------------------------
+def check_selector_entry_point_name(selector, entry_point_name=None):
+    # Guarantees: the class has a lower-case `name` equal to its entry-point name (the name
+    # users type in --selectors), a string `version` (recorded with every result) and a
+    # bool `exact` (what the search checks hold it to).
+    cls = type(_clone(selector))
+    name = getattr(cls, "name", None)
+    assert isinstance(name, str) and name, f"{cls.__qualname__}.name must be a non-empty str"
+    assert name == name.lower(), f"{cls.__qualname__}.name {name!r} must be lower case"
+    version = getattr(cls, "version", None)
+    assert isinstance(version, str) and version, \
+        f"{cls.__qualname__}.version must be a non-empty str, got {version!r}"
+    exact = getattr(cls, "exact", None)
+    assert isinstance(exact, bool), f"{cls.__qualname__}.exact must be True or False, " \
+                                    f"got {exact!r}"
+    if entry_point_name is None:
+        entry_point_name = _entry_point_of(cls)
+    if entry_point_name is not None:
+        assert name == entry_point_name, (
+            f"{cls.__qualname__}.name is {name!r} but its entry point is named "
+            f"{entry_point_name!r}; they must be equal")
+
+
+def check_selector_init_stores_params(selector):
+    # Guarantees: __init__ takes explicit keyword hyperparameters with defaults (no *args /
+    # **kwargs), stores each unchanged under its own name and does nothing else, and
+    # get_params(deep=False) returns exactly them, so that sklearn.base.clone reproduces the
+    # selector and a comparison can record and rebuild it from its name and parameters.
+    cls = type(_clone(selector))
+    params = []
+    if cls.__init__ is not object.__init__:
+        params = [p for p in inspect.signature(cls.__init__).parameters.values()
+                  if p.name != "self"]
+    bad = [p.name for p in params if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    assert not bad, f"{cls.__qualname__}.__init__ must not take *args/**kwargs: {bad}"
+    for p in params:
+        assert p.default is not p.empty, f"parameter {p.name!r} needs a default"
+    fresh = cls()
+    learned = [a for a in vars(fresh) if a.endswith("_") and not a.startswith("_")]
+    assert not learned, f"{cls.__qualname__}.__init__ sets state {learned}"
+    got = fresh.get_params(deep=False)
+    assert set(got) == {p.name for p in params}, (
+        f"get_params() keys {sorted(got)} differ from the __init__ parameters "
+        f"{sorted(p.name for p in params)}")
+    for p in params:
+        assert getattr(fresh, p.name) is p.default, (
+            f"__init__ must store {p.name!r} unchanged (got {getattr(fresh, p.name)!r}, "
+            f"default {p.default!r})")
+    if not isinstance(selector, type):
+        assert _same_params(_clone(selector).get_params(deep=False),
+                            selector.get_params(deep=False)), "clone() changed parameters"
+
+
+def check_selector_set_params_round_trip(selector):
+    # Guarantees: set_params(**get_params()) changes nothing and returns the selector, and
+    # an unknown parameter name is refused with an error (not silently stored).
+    sel = _clone(selector)
+    params = sel.get_params(deep=False)
+    assert sel.set_params(**params) is sel, "set_params must return self"
+    assert _same_params(sel.get_params(deep=False), params), "set_params changed parameters"
+    try:
+        sel.set_params(no_such_parameter_xyz=1)
+    except (ValueError, TypeError, ToolkitError):
+        pass
+    else:
+        raise AssertionError("set_params accepted an unknown parameter 'no_such_parameter_xyz'")
+
+
+def check_selector_imports_no_heavy_library(selector):
+    # Guarantees: importing the selector's module imports none of the heavy libraries
+    # (toolkit.testing.features.HEAVY_MODULES: torch, matplotlib, ...), so listing plugins
+    # and `toolkit --help` stay fast and work without the optional dependencies.
+    check_module_imports_no_heavy_library(_clone(selector))
+
+
+def check_selector_returns_valid_path(selector, exact=None):
+    # Guarantees: select() returns a Path with one sample per target, each a candidate of its
+    # step, per-step arrays of length T, cc[0] = g[0] = f[0] = 0 and the selector's name.
     for lat in _lattices(1, 25):
-        path = _clone(selector).select(lat)
+        path = run_selector(_clone(selector), lat)
         assert isinstance(path, Path), f"select() returned {type(path).__name__}, not a Path"
         T = lat.n_steps
         for k in ("indices", "tc", "g", "f", "cc"):
@@ -199,14 +304,13 @@ def check_selector_returns_valid_path(selector, exact=None):
         assert path.cc[0] == 0 and path.g[0] == 0 and path.f[0] == 0, "step 0 has no CC"
         assert path.selector == selector.name, (
             f"path.selector is {path.selector!r}, the selector is named {selector.name!r}")
-        assert path.seconds >= 0
 
 
 def check_selector_reports_lattice_costs(selector, exact=None):
-    # Guarantee: the cost breakdown a selector reports is the lattice's own pricing of its
+    # Guarantees: the cost breakdown a selector reports is the lattice's own pricing of its
     # path (tc, g, f, cc per step and the weighted total), so reports compare selectors fairly.
     for lat in _lattices(2, 25):
-        path = _clone(selector).select(lat)
+        path = run_selector(_clone(selector), lat)
         ref = lat.path_costs(lat.positions_of(path.indices))
         for k in ("tc", "g", "f", "cc"):
             np.testing.assert_allclose(getattr(path, k), ref[k], rtol=1e-9, atol=1e-12,
@@ -218,14 +322,15 @@ def check_selector_reports_lattice_costs(selector, exact=None):
 
 
 def check_selector_matches_brute_force(selector, exact=None):
-    # Guarantee (exact selectors): on many random small lattices, covering every cost option
+    # Guarantees (exact selectors): on many random small lattices, covering every cost option
     # and both search precisions (float64, and float32 as real lattices use), the path's cost
     # equals the minimum over all paths (to round-off); the path itself equals the
     # brute-force path whenever that minimum is unique by a clear margin.
     if not _is_exact(selector, exact):
-        return
+        raise unittest.SkipTest(f"{_label(selector)} is approximate (exact = False); "
+                                "check_selector_never_beats_brute_force applies instead")
     for k, lat in enumerate(_lattices(3, 160, mixed=True)):
-        path = _clone(selector).select(lat)
+        path = run_selector(_clone(selector), lat)
         bpos, E = brute_force_path(lat)
         best = lat.path_costs(bpos)["total"]
         assert _close(path.total, best, best, _rtol(lat)), (
@@ -240,10 +345,13 @@ def check_selector_matches_brute_force(selector, exact=None):
 
 
 def check_selector_never_beats_brute_force(selector, exact=None):
-    # Guarantee (every selector): no reported cost is below the true minimum, so an
+    # Guarantees (approximate selectors): no reported cost is below the true minimum, so an
     # approximate selector cannot appear better than it is through a cost it miscomputed.
+    if _is_exact(selector, exact):
+        raise unittest.SkipTest(f"{_label(selector)} is exact; "
+                                "check_selector_matches_brute_force holds it to equality")
     for k, lat in enumerate(_lattices(4, 80, mixed=True)):
-        path = _clone(selector).select(lat)
+        path = run_selector(_clone(selector), lat)
         bpos, _ = brute_force_path(lat)
         best = lat.path_costs(bpos)["total"]
         assert path.total >= best - (ATOL + RTOL * max(1.0, abs(best))), (
@@ -251,71 +359,145 @@ def check_selector_never_beats_brute_force(selector, exact=None):
 
 
 def check_selector_one_step_lattice(selector, exact=None):
-    # Guarantee: a one-frame utterance works; an exact selector picks the lowest target cost.
+    # Guarantees: a one-frame utterance works; an exact selector picks the lowest target cost.
     for lat in _lattices(5, 20, n_steps=1):
-        path = _clone(selector).select(lat)
+        path = run_selector(_clone(selector), lat)
         assert len(path) == 1
         if _is_exact(selector, exact):
-            want = lat.params.alpha_t * lat.target_costs(0).min()
+            want = lat.target_costs(0).min()  # alpha_t * TC
             assert _close(path.total, want, want), (
                 f"one step: cost {path.total} but the lowest weighted target cost is {want}")
 
 
-def check_selector_single_candidate_steps(selector, exact=None):
-    # Guarantee: steps with exactly one candidate (max_candidates=1) give the forced path.
+def check_selector_single_candidate_steps(selector):
+    # Guarantees: steps with exactly one candidate (max_candidates=1) give the forced path.
     for lat in _lattices(6, 10, max_candidates=1):
-        path = _clone(selector).select(lat)
+        path = run_selector(_clone(selector), lat)
         forced = np.array([lat.candidates(i)[0] for i in range(lat.n_steps)])
         assert np.array_equal(path.indices, forced), "the only path was not returned"
 
 
-def check_selector_deterministic(selector, exact=None):
-    # Guarantee: the same lattice gives the same path and cost on repeated and cloned runs.
+def check_selector_deterministic(selector):
+    # Guarantees: the same lattice gives the same path and cost on repeated and cloned runs.
     for lat in _lattices(7, 15):
-        a = _clone(selector).select(lat)
-        b = _clone(selector).select(lat)
+        a = run_selector(_clone(selector), lat)
+        b = run_selector(_clone(selector), lat)
         assert np.array_equal(a.indices, b.indices), "two runs chose different paths"
         assert a.total == b.total, "two runs reported different costs"
 
 
-def check_selector_params_unchanged(selector, exact=None):
-    # Guarantee: keyword parameters are stored unchanged by __init__ and not changed by
-    # select(), so a selector can be cloned and its configuration recorded.
-    params = dict(selector.get_params()) if not isinstance(selector, type) else {}
+def check_selector_params_unchanged(selector):
+    # Guarantees: select() leaves the parameters as they were, so a comparison that records
+    # them and reuses one instance for every sequence records what ran.
     sel = _clone(selector)
-    assert sel.get_params() == params or isinstance(selector, type)
-    lat = random_lattice(8)
-    sel.select(lat)
-    after = sel.get_params()
-    if not isinstance(selector, type):
-        assert after == params, f"select() changed the parameters {params} -> {after}"
+    before = dict(sel.get_params(deep=False))
+    run_selector(sel, random_lattice(8))
+    after = sel.get_params(deep=False)
+    assert _same_params(after, before), f"select() changed the parameters {before} -> {after}"
 
 
-_CHECKS = (check_selector_returns_valid_path, check_selector_reports_lattice_costs,
-           check_selector_matches_brute_force, check_selector_never_beats_brute_force,
-           check_selector_one_step_lattice, check_selector_single_candidate_steps,
-           check_selector_deterministic, check_selector_params_unchanged)
+#: Every check, in the order they run (cheap API checks first).
+CHECKS = (
+    check_selector_entry_point_name,
+    check_selector_init_stores_params,
+    check_selector_set_params_round_trip,
+    check_selector_imports_no_heavy_library,
+    check_selector_returns_valid_path,
+    check_selector_reports_lattice_costs,
+    check_selector_matches_brute_force,
+    check_selector_never_beats_brute_force,
+    check_selector_one_step_lattice,
+    check_selector_single_candidate_steps,
+    check_selector_deterministic,
+    check_selector_params_unchanged,
+)
 
 
-def selector_checks(selector, exact=None):
-    """Yield every check as a callable with no arguments (a ``functools.partial``).
+class CheckResult(NamedTuple):
+    """Outcome of one check run by :func:`check_selector`.
 
-    The check's name is ``check.func.__name__``.
+    ``status`` is ``"passed"``, ``"skipped"`` (the check does not apply; ``message`` says
+    why), ``"xfail"`` (failed, and declared in ``expected_failed_checks``) or ``"failed"``.
     """
-    if isinstance(selector, type):
-        selector = selector()
-    for chk in _CHECKS:
-        yield functools.partial(chk, selector, exact=exact)
+
+    name: str
+    status: str
+    message: str = ""
 
 
-def check_selector(selector_or_class, exact=None) -> None:
-    """Run every conformance check; the first failure raises ``AssertionError``.
+def check_name(check) -> str:
+    """The name of a check yielded by :func:`selector_checks` (its function's name)."""
+    return getattr(check, "func", check).__name__
+
+
+def selector_checks(selector, entry_point_name=None, *, exact=None):
+    """Yield every check bound to ``selector``, as ``functools.partial`` objects.
 
     Parameters
     ----------
-    selector_or_class : Selector or type
+    selector : Selector instance or class
+        A class is instantiated with its defaults. Each check works on a clone.
+    entry_point_name : str, optional
+        The name the selector is registered under (default: looked up in the registry).
     exact : bool, optional
         Whether to hold the selector to brute force (default: its ``exact`` attribute).
+
+    Yields
+    ------
+    functools.partial
+        Call with no arguments; ``check.func.__name__`` is the check's name. A check that
+        does not apply raises ``unittest.SkipTest``.
     """
-    for chk in selector_checks(selector_or_class, exact=exact):
-        chk()
+    if isinstance(selector, type):
+        selector = selector()
+    options = {"exact": exact, "entry_point_name": entry_point_name}
+    for chk in CHECKS:
+        accepted = inspect.signature(chk).parameters
+        yield functools.partial(chk, selector, **{k: v for k, v in options.items()
+                                                  if k in accepted})
+
+
+def check_selector(selector_or_class, entry_point_name=None, *, exact=None,
+                   expected_failed_checks=None) -> list[CheckResult]:
+    """Run every conformance check on a selector and report all failures together.
+
+    Parameters
+    ----------
+    selector_or_class : Selector instance or class
+    entry_point_name : str, optional
+        The name it is registered under (default: looked up in the registry).
+    exact : bool, optional
+        Whether to hold the selector to brute force (default: its ``exact`` attribute).
+    expected_failed_checks : dict of {check name: reason}, optional
+        Checks that are known to fail; they are run, and their failure is not an error.
+
+    Returns
+    -------
+    list of CheckResult
+        One per check, in order: passed, skipped (with the reason) or xfail.
+
+    Raises
+    ------
+    AssertionError
+        Listing every unexpected failure, with its message.
+    """
+    expected = dict(expected_failed_checks or {})
+    results = []
+    for check in selector_checks(selector_or_class, entry_point_name, exact=exact):
+        name = check_name(check)
+        try:
+            check()
+        except unittest.SkipTest as e:
+            results.append(CheckResult(name, "skipped", str(e)))
+        except Exception as e:  # noqa: BLE001 - collect every failure, report them together
+            status = "xfail" if name in expected else "failed"
+            results.append(CheckResult(name, status, f"{type(e).__name__}: {e}"))
+        else:
+            results.append(CheckResult(name, "passed"))
+    failed = [r for r in results if r.status == "failed"]
+    if failed:
+        sel = selector_or_class if isinstance(selector_or_class, type) else \
+            type(selector_or_class)
+        raise AssertionError(f"{sel.__name__} fails {len(failed)} conformance check(s):\n  "
+                             + "\n  ".join(f"{r.name}: {r.message}" for r in failed))
+    return results

@@ -1,0 +1,193 @@
+"""The min-plus kernel of the Viterbi step: ``best[j] = min_k acc[k] + alpha_c CC(k, j)`` over
+two candidate sets, blocked and pruned exactly, and the matrix-product form of the feature
+distances it is built on.
+
+Speed. ``|q_a - q_b|^2`` for all pairs of two sets is one matrix product of augmented vectors,
+``[q, |q|^2, 1] . [-2q, 1, |q|^2]``, on centred features (distances are unchanged and the
+product loses less precision to cancellation); ``alpha_c^2`` is folded into one side, so the
+square root gives ``alpha_c f`` with no extra pass. Every pair is priced ``w_p + f`` and the
+few same-sequence neighbours, whose ``g`` is lower (``0 <= g <= w_p``), are taken from the
+step's neighbour tables (:mod:`toolkit.selection.neighbours`) with their exact cost.
+
+Pruning, and why it is exact. Since ``f >= 0``, a predecessor ``k`` can win the dense part
+for ``j`` only if ``acc[k] + alpha_c w_p`` is below an upper bound ``u[j]`` of ``best[j]``:
+the better of the best neighbour and the cheapest-``acc`` predecessor. With the predecessors
+sorted by ``acc``, each ``j`` needs only a prefix of them; rows with similar prefix lengths
+share a block that fits a core's cache. The result is the minimum, not an approximation.
+Steps with fewer than :data:`DIRECT_ELEMENTS` pairs are computed whole in one block instead,
+where the bookkeeping would cost more than it saves.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+#: Elements of one block of the all-pairs computation (fits a core's L2 cache in float32).
+BLOCK_ELEMENTS = 1 << 16
+#: Below this many pairs a Viterbi step is computed whole, unpruned: fewer numpy calls.
+DIRECT_ELEMENTS = 1 << 17
+
+
+class PairVectors(NamedTuple):
+    """Augmented feature vectors whose products are squared distances, in one dtype.
+
+    Attributes
+    ----------
+    U : ndarray of shape (n_samples, d + 2)
+        ``[q, |q|^2, 1]`` of the centred features ``q``.
+    V0 : ndarray of shape (n_samples, d + 2)
+        ``[-2q, 1, |q|^2]``: ``U[b] . V0[a] = |q_a - q_b|^2``.
+    Vc : ndarray of shape (n_samples, d + 2)
+        ``alpha_c^2 * V0``: ``U[b] . Vc[a] = (alpha_c f)^2``.
+    Q : ndarray of shape (n_samples, d)
+        The centred features, for exact differences.
+    """
+
+    U: np.ndarray
+    V0: np.ndarray
+    Vc: np.ndarray
+    Q: np.ndarray
+
+
+def pair_vectors(features, alpha_c: float, dtype=np.float32) -> PairVectors:
+    """The :class:`PairVectors` of ``features`` (n_samples, d) for weight ``alpha_c``."""
+    dtype = np.dtype(dtype)
+    q = np.asarray(features, dtype=np.float64)
+    q = q - q.mean(axis=0) if len(q) else q
+    sq = np.einsum("ij,ij->i", q, q)
+    n, d = q.shape
+    U = np.empty((n, d + 2), dtype=dtype)
+    U[:, :d], U[:, d], U[:, d + 1] = q, sq, 1.0
+    V0 = np.empty((n, d + 2), dtype=dtype)
+    V0[:, :d], V0[:, d], V0[:, d + 1] = -2.0 * q, 1.0, sq
+    Vc = V0 * dtype.type(alpha_c * alpha_c)
+    return PairVectors(U, V0, Vc, np.ascontiguousarray(q, dtype=dtype))
+
+
+def distances(vectors: PairVectors, rows, cols) -> np.ndarray:
+    """Raw feature distances ``f`` between samples ``rows`` and ``cols``, all pairs.
+
+    Returns
+    -------
+    ndarray of shape (len(rows), len(cols)), in the vectors' dtype
+    """
+    f = vectors.V0[rows] @ vectors.U[cols].T
+    np.maximum(f, 0, out=f)
+    np.sqrt(f, out=f)
+    return f
+
+
+def best_transitions(vectors: PairVectors, rows, cols, acc, wp: float, nb, n_prev: int,
+                     prev=None):
+    """``best[j] = min_k acc[k] + alpha_c CC(rows[k], cols[j])``, and the minimising ``k``.
+
+    Parameters
+    ----------
+    vectors : PairVectors
+        With ``alpha_c`` folded in (its ``Vc``).
+    rows : ndarray of shape (K,), int
+        Sample indices of the predecessors ``acc`` refers to (a step's candidates, or the
+        subset ``prev`` of them).
+    cols : ndarray of shape (L,), int
+        Sample indices of the step's candidates.
+    acc : ndarray of shape (K,), float64
+        Accumulated costs (finite).
+    wp : float
+        ``alpha_c * w_p``, the weighted cost of a jump.
+    nb : StepNeighbours
+        The step's same-sequence neighbour tables (positions among all ``n_prev``
+        predecessors).
+    n_prev : int
+        Number of candidates of the previous step.
+    prev : ndarray of shape (K,), int, optional
+        Positions (among the ``n_prev``) of ``rows``; None when ``rows`` is all of them.
+
+    Returns
+    -------
+    best : ndarray of shape (L,), float64
+    arg : ndarray of shape (L,), int64
+        Position of the best predecessor among all ``n_prev`` (not in ``prev``).
+    """
+    Lb = len(cols)
+    # work relative to the smallest accumulated cost, so float32 keeps its precision
+    off = float(acc.min())
+    a = acc - off
+    if len(rows) * Lb <= DIRECT_ELEMENTS:
+        best, arg = _direct(vectors, rows, cols, a, wp, nb, n_prev, prev)
+        return best + off, arg
+    ar = np.arange(Lb)
+    # sparse part: the same-sequence neighbours, with their exact g and f
+    # one slot past the end holds inf, for "no neighbour" (-1) and for outside ``prev``
+    a_pad = np.full(n_prev + 1, np.inf)
+    if prev is None:
+        a_pad[:-1] = a
+    else:
+        a_pad[prev] = a
+    vals = a_pad[nb.pos] + nb.cost
+    c = vals.argmin(axis=1)
+    sbest = vals[ar, c]
+    sarg = nb.pos[ar, c]
+
+    # upper bound per j, and the prefix of acc-sorted predecessors that can beat it
+    order = np.argsort(a, kind="stable")
+    a_sorted = a[order]
+    Va = np.ascontiguousarray(vectors.Vc[rows[order]].T)
+    Ub = vectors.U[cols]
+    f0 = Ub @ Va[:, 0]  # alpha_c^2 f^2 to the cheapest predecessor
+    np.maximum(f0, 0, out=f0)
+    np.sqrt(f0, out=f0)
+    u = np.minimum(sbest, a_sorted[0] + wp + f0)
+    # a little slack for float32 round-off; the cheapest predecessor is always kept
+    need = np.searchsorted(a_sorted, u - wp + 1e-6 * (1.0 + np.abs(u)), side="right")
+    np.maximum(need, 1, out=need)
+    jorder = np.argsort(need, kind="stable")
+    n_sorted = need[jorder]
+    acc32 = a_sorted.astype(vectors.U.dtype)
+    dbest = np.empty(Lb)
+    darg = np.empty(Lb, dtype=np.int64)
+    s = 0
+    while s < Lb:
+        # rows with similar prefix lengths share a block, so little work is wasted
+        n0 = int(n_sorted[s])
+        e = int(np.searchsorted(n_sorted, max(2 * n0, n0 + 64), side="right"))
+        e = min(e, s + max(1, BLOCK_ELEMENTS // int(n_sorted[e - 1])))
+        m = int(n_sorted[e - 1])
+        jj = jorder[s:e]
+        S = Ub[jj] @ Va[:, :m]
+        np.maximum(S, 0, out=S)
+        np.sqrt(S, out=S)
+        S += acc32[:m]
+        k = S.argmin(axis=1)
+        dbest[jj] = S[np.arange(e - s), k]
+        darg[jj] = k
+        s = e
+    dbest += wp
+    darg = order[darg]
+    if prev is not None:
+        darg = prev[darg]
+    better = sbest <= dbest
+    best = np.where(better, sbest, dbest) + off
+    arg = np.where(better, sarg, darg)
+    return best, arg
+
+
+def _direct(vectors, rows, cols, a, wp, nb, n_prev, prev):
+    """Unpruned min-plus step in one block, for small candidate sets (few numpy calls)."""
+    S = vectors.U[cols] @ vectors.Vc[rows].T
+    np.maximum(S, 0, out=S)
+    np.sqrt(S, out=S)
+    S += a.astype(vectors.U.dtype)
+    # the same-sequence neighbours: their true cost instead of w_p + f
+    jj, pp, ww = nb.rows, nb.prev, nb.weighted
+    if prev is not None:
+        inv = np.full(n_prev, -1, dtype=np.int64)
+        inv[prev] = np.arange(len(prev))
+        q = inv[pp]
+        keep = q >= 0
+        jj, pp, ww = jj[keep], q[keep], ww[keep]
+    S[jj, pp] = a[pp] + ww - wp
+    k = S.argmin(axis=1)
+    best = S[np.arange(len(cols)), k].astype(np.float64) + wp
+    return best, (k if prev is None else prev[k])
