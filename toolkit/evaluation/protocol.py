@@ -11,7 +11,6 @@ light database, without images); :func:`score_path` runs in the parent, which ha
 from __future__ import annotations
 
 import dataclasses
-import time
 import traceback
 
 import numpy as np
@@ -66,14 +65,18 @@ def light_database(db):
 
 def select_one(light_db, features, os_, test_os, selector_name, selector_params, params,
                 allow_own):
-    """Synthesise one test sequence; returns a plain dict (or the error)."""
+    """Synthesise one test sequence; returns a plain dict (or the error).
+
+    ``seconds`` is the lattice construction plus the selection, both timed by the toolkit
+    (:func:`~toolkit.selection.synthesise` and :func:`~toolkit.selection.run_selector`, which
+    also limits BLAS to one thread), never by the selector.
+    """
     try:
         selector = get_selector(selector_name)(**selector_params)
         exclude = [o for o in test_os if o != os_]  # the target itself is excluded by synthesise
-        t0 = time.perf_counter()
         path = synthesise(light_db, features, os_, selector=selector, params=params,
                           exclude_os=exclude, allow_own=allow_own)
-        seconds = time.perf_counter() - t0
+        seconds = path.info["lattice_seconds"] + path.seconds
         return {"ok": True, "indices": np.asarray(path.indices, int), "tc": np.asarray(path.tc),
                 "g": np.asarray(path.g), "f": np.asarray(path.f), "cc": np.asarray(path.cc),
                 "total": float(path.total), "seconds": seconds}

@@ -3,7 +3,9 @@
 Feature extractors get :func:`toolkit.testing.features.feature_checks`; selectors (anything
 with a ``select`` method) get :func:`toolkit.testing.selectors.selector_checks`. The test
 id is the check's name (prefixed by the plugin's name when several plugins are given), so
-``pytest -k check_pickle_round_trip`` reruns one guarantee alone.
+``pytest -k check_pickle_round_trip`` reruns one guarantee alone. A check that does not apply
+to a plugin (a selector check for exact selectors only, say) raises ``unittest.SkipTest``,
+which pytest reports as skipped.
 """
 
 from __future__ import annotations
