@@ -32,7 +32,13 @@ from toolkit.selection import Path, run_selector
 from toolkit.selection.build import build_lattice
 from toolkit.selection.costs import CostParams, f_cost, g_cost
 from toolkit.selection.targets import Targets
-from toolkit.testing.features import check_module_imports_no_heavy_library
+from toolkit.testing.features import (
+    check_entry_point_name,
+    check_init_stores_params,
+    check_module_imports_no_heavy_library,
+    check_name,
+    check_set_params_round_trip,
+)
 
 #: Relative tolerance of cost comparisons (the lattice's search precision is float32).
 RTOL = 1e-5
@@ -138,8 +144,7 @@ def brute_force_path(lattice):
     Concatenation costs come from :func:`reference_concat_costs` (the definitions in
     :mod:`toolkit.selection.costs` applied pair by pair), not from the lattice's vectorised
     methods, so a selector using those is checked against an independent computation; the
-    target costs are the lattice's weighted ones. Ties go to the lexicographically smallest
-    positions.
+    raw target costs are weighted here. Ties go to the lexicographically smallest positions.
 
     Returns
     -------
@@ -151,11 +156,13 @@ def brute_force_path(lattice):
     sizes = [lattice.n_candidates(i) for i in range(T)]
     if int(np.prod(sizes, dtype=float)) > 2_000_000:
         raise ValueError(f"lattice too large to enumerate ({sizes} candidates)")
-    E = np.array(lattice.target_costs(0), dtype=np.float64)  # alpha_t * TC
+    # weighted here from the raw TC, not by the lattice: the reference shares no fast path
+    a_t = lattice.params.alpha_t
+    E = a_t * np.asarray(lattice.target_costs(0, weighted=False), dtype=np.float64)
     for i in range(1, T):
         cc = reference_concat_costs(lattice, i)
         E = (E[..., None] + cc.reshape((1,) * (i - 1) + cc.shape)
-             + np.asarray(lattice.target_costs(i), dtype=np.float64))
+             + a_t * np.asarray(lattice.target_costs(i, weighted=False), dtype=np.float64))
     flat = int(np.argmin(E))
     return np.array(np.unravel_index(flat, E.shape), dtype=np.int64).reshape(T), E
 
@@ -214,66 +221,38 @@ def _entry_point_of(cls):
 # The checks: the API first (cheap), then the search against brute force
 # ------------------------------------------------------------------------------------------
 def check_selector_entry_point_name(selector, entry_point_name=None):
-    # Guarantees: the class has a lower-case `name` equal to its entry-point name (the name
-    # users type in --selectors), a string `version` (recorded with every result) and a
-    # bool `exact` (what the search checks hold it to).
+    # Guarantees: the class has a lower-case `name` equal to its entry-point name in
+    # toolkit.selectors (the name users type in --selectors), a string `version` (recorded
+    # with every result) and a bool `exact` (what the search checks hold it to).
     cls = type(_clone(selector))
-    name = getattr(cls, "name", None)
-    assert isinstance(name, str) and name, f"{cls.__qualname__}.name must be a non-empty str"
-    assert name == name.lower(), f"{cls.__qualname__}.name {name!r} must be lower case"
-    version = getattr(cls, "version", None)
-    assert isinstance(version, str) and version, \
-        f"{cls.__qualname__}.version must be a non-empty str, got {version!r}"
+    registered = entry_point_name or _entry_point_of(cls)
+    # the feature plugins' rules for name and version; a selector registered nowhere (yet)
+    # is compared with its own name
+    check_entry_point_name(selector, entry_point_name=registered or getattr(cls, "name", None))
     exact = getattr(cls, "exact", None)
     assert isinstance(exact, bool), f"{cls.__qualname__}.exact must be True or False, " \
                                     f"got {exact!r}"
-    if entry_point_name is None:
-        entry_point_name = _entry_point_of(cls)
-    if entry_point_name is not None:
-        assert name == entry_point_name, (
-            f"{cls.__qualname__}.name is {name!r} but its entry point is named "
-            f"{entry_point_name!r}; they must be equal")
 
 
 def check_selector_init_stores_params(selector):
     # Guarantees: __init__ takes explicit keyword hyperparameters with defaults (no *args /
     # **kwargs), stores each unchanged under its own name and does nothing else, and
     # get_params(deep=False) returns exactly them, so that sklearn.base.clone reproduces the
-    # selector and a comparison can record and rebuild it from its name and parameters.
-    cls = type(_clone(selector))
-    params = []
-    if cls.__init__ is not object.__init__:
-        params = [p for p in inspect.signature(cls.__init__).parameters.values()
-                  if p.name != "self"]
-    bad = [p.name for p in params if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
-    assert not bad, f"{cls.__qualname__}.__init__ must not take *args/**kwargs: {bad}"
-    for p in params:
-        assert p.default is not p.empty, f"parameter {p.name!r} needs a default"
-    fresh = cls()
-    learned = [a for a in vars(fresh) if a.endswith("_") and not a.startswith("_")]
-    assert not learned, f"{cls.__qualname__}.__init__ sets state {learned}"
-    got = fresh.get_params(deep=False)
-    assert set(got) == {p.name for p in params}, (
-        f"get_params() keys {sorted(got)} differ from the __init__ parameters "
-        f"{sorted(p.name for p in params)}")
-    for p in params:
-        assert getattr(fresh, p.name) is p.default, (
-            f"__init__ must store {p.name!r} unchanged (got {getattr(fresh, p.name)!r}, "
-            f"default {p.default!r})")
-    if not isinstance(selector, type):
-        assert _same_params(_clone(selector).get_params(deep=False),
-                            selector.get_params(deep=False)), "clone() changed parameters"
+    # selector and a comparison can rebuild it from its name and parameters (the feature
+    # plugins' check: both kinds follow scikit-learn's estimator conventions).
+    sel = _clone(selector)
+    if type(sel).__init__ is object.__init__:  # no __init__ at all: no hyperparameters
+        assert sel.get_params(deep=False) == {}, "get_params() of a class without __init__"
+        return
+    check_init_stores_params(sel)
 
 
 def check_selector_set_params_round_trip(selector):
     # Guarantees: set_params(**get_params()) changes nothing and returns the selector, and
     # an unknown parameter name is refused with an error (not silently stored).
-    sel = _clone(selector)
-    params = sel.get_params(deep=False)
-    assert sel.set_params(**params) is sel, "set_params must return self"
-    assert _same_params(sel.get_params(deep=False), params), "set_params changed parameters"
+    check_set_params_round_trip(selector)
     try:
-        sel.set_params(no_such_parameter_xyz=1)
+        _clone(selector).set_params(no_such_parameter_xyz=1)
     except (ValueError, TypeError, ToolkitError):
         pass
     else:
@@ -287,7 +266,7 @@ def check_selector_imports_no_heavy_library(selector):
     check_module_imports_no_heavy_library(_clone(selector))
 
 
-def check_selector_returns_valid_path(selector, exact=None):
+def check_selector_returns_valid_path(selector):
     # Guarantees: select() returns a Path with one sample per target, each a candidate of its
     # step, per-step arrays of length T, cc[0] = g[0] = f[0] = 0 and the selector's name.
     for lat in _lattices(1, 25):
@@ -306,7 +285,7 @@ def check_selector_returns_valid_path(selector, exact=None):
             f"path.selector is {path.selector!r}, the selector is named {selector.name!r}")
 
 
-def check_selector_reports_lattice_costs(selector, exact=None):
+def check_selector_reports_lattice_costs(selector):
     # Guarantees: the cost breakdown a selector reports is the lattice's own pricing of its
     # path (tc, g, f, cc per step and the weighted total), so reports compare selectors fairly.
     for lat in _lattices(2, 25):
@@ -364,7 +343,7 @@ def check_selector_one_step_lattice(selector, exact=None):
         path = run_selector(_clone(selector), lat)
         assert len(path) == 1
         if _is_exact(selector, exact):
-            want = lat.target_costs(0).min()  # alpha_t * TC
+            want = lat.params.alpha_t * lat.target_costs(0, weighted=False).min()
             assert _close(path.total, want, want), (
                 f"one step: cost {path.total} but the lowest weighted target cost is {want}")
 
@@ -423,11 +402,6 @@ class CheckResult(NamedTuple):
     name: str
     status: str
     message: str = ""
-
-
-def check_name(check) -> str:
-    """The name of a check yielded by :func:`selector_checks` (its function's name)."""
-    return getattr(check, "func", check).__name__
 
 
 def selector_checks(selector, entry_point_name=None, *, exact=None):
