@@ -8,15 +8,15 @@ import pytest
 
 from toolkit.data.phones import DEFAULT_INVENTORY as INV
 from toolkit.errors import DatabaseError
-from toolkit.selection import costs
-from toolkit.selection.costs import CostParams
 from toolkit.selection import (
     build_lattice,
+    costs,
     lattice_from_database,
     minplus,
     neighbours,
     run_selector,
 )
+from toolkit.selection.costs import CostParams
 from toolkit.selection.targets import Targets, targets_from_phones
 from toolkit.testing.selectors import random_lattice, reference_concat_costs
 

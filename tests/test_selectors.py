@@ -15,8 +15,14 @@ from toolkit_plugins.viterbi import ViterbiSelector
 from toolkit import SELECTORS_GROUP, registry
 from toolkit.errors import ConfigError, PluginError
 from toolkit.registry import get_selector
-from toolkit.selection import Path, Selector, lattice_from_database, neighbours, run_selector
-from toolkit.selection import synthesise
+from toolkit.selection import (
+    Path,
+    Selector,
+    lattice_from_database,
+    neighbours,
+    run_selector,
+    synthesise,
+)
 from toolkit.testing import parametrize_with_checks
 from toolkit.testing.selectors import (
     brute_force_path,
