@@ -37,6 +37,7 @@ from toolkit.testing.features import (
     check_init_stores_params,
     check_module_imports_no_heavy_library,
     check_name,
+    check_name_and_version,
     check_set_params_round_trip,
 )
 
@@ -228,6 +229,7 @@ def check_selector_entry_point_name(selector, entry_point_name=None):
     registered = entry_point_name or _entry_point_of(cls)
     # the feature plugins' rules for name and version; a selector registered nowhere (yet)
     # is compared with its own name
+    check_name_and_version(selector)
     check_entry_point_name(selector, entry_point_name=registered or getattr(cls, "name", None))
     exact = getattr(cls, "exact", None)
     assert isinstance(exact, bool), f"{cls.__qualname__}.exact must be True or False, " \
