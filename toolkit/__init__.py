@@ -1,7 +1,19 @@
 """toolkit: a research bench for image-based talking heads.
 
-Importing this package is cheap: it imports numpy at most. The heavy libraries (torch, umap,
-cv2, h5py, matplotlib) are imported inside the functions that need them.
+The subpackages follow the data path (DESIGN.md):
+
+    data (database, alignments, phones)
+      -> features (a plugin's coordinates + geometry, scaled to natural frame steps)
+      -> selection (targets, costs, lattice, a selector plugin's path)
+      -> evaluation (re-synthesis of held-out recordings, metric plugins, statistics, training)
+      -> report (HTML and Markdown from a results file) -> survey (subjective tests)
+
+with ingest (recording -> database) and animate (text -> video) beside evaluation, the
+built-in speaker beside features and selection, and commands (the CLI) on top. Plugins are
+found through the entry-point groups declared here.
+
+Importing this package is cheap: it imports nothing. The heavy libraries (torch, umap, cv2,
+h5py, matplotlib) are imported inside the functions that need them.
 """
 
 __version__ = "0.1.0"
