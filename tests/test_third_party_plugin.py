@@ -26,8 +26,8 @@ from toolkit.config import load_config
 from toolkit.errors import PluginError
 from toolkit.evaluation.compare import run_compare
 from toolkit.features import fit_feature_space
-from toolkit.testing import check_feature_extractor, random_database
-from toolkit.testing.features import CHECKS, check_name, feature_checks
+from toolkit.testing import check_feature_extractor, check_name, random_database
+from toolkit.testing.features import CHECKS, feature_checks
 
 PLUGIN = textwrap.dedent('''
     """A third party's feature space: mean colour of a grid of image blocks."""

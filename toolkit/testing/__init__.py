@@ -19,6 +19,8 @@ _LAZY = {
     "metric_checks": "toolkit.testing.metrics",
     "make_check_pairs": "toolkit.testing.metrics",
     "parametrize_with_checks": "toolkit.testing._parametrize",
+    "CheckResult": "toolkit.testing._common",
+    "check_name": "toolkit.testing._common",
     "random_database": "toolkit.testing.fixtures",
 }
 

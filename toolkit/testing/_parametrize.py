@@ -11,6 +11,8 @@ which pytest reports as skipped.
 
 from __future__ import annotations
 
+from toolkit.testing._common import check_expected_names, check_name
+
 
 def _label(obj) -> str:
     return str(getattr(obj, "name", None) or type(obj).__name__)
@@ -70,8 +72,10 @@ def parametrize_with_checks(objs, *, expected_failed_checks=None):
             expected = dict(expected_failed_checks(obj) or {})
         else:
             expected = dict(expected_failed_checks or {})
-        for check in _checks_for(obj):
-            name = getattr(check, "func", check).__name__
+        checks = _checks_for(obj)
+        check_expected_names(expected, [check_name(c) for c in checks])
+        for check in checks:
+            name = check_name(check)
             marks = [pytest.mark.xfail(reason=expected[name], strict=False)] \
                 if name in expected else []
             ident = f"{_label(obj)}-{name}" if several else name

@@ -22,28 +22,26 @@ from __future__ import annotations
 
 import functools
 import inspect
-import json
-import os
 import pickle
-import subprocess
-import sys
 import tempfile
 import unittest
 import warnings
 
 import numpy as np
 from sklearn.base import clone
-from sklearn.exceptions import NotFittedError, SkipTestWarning
+from sklearn.exceptions import NotFittedError
 
 from toolkit import FEATURES_GROUP
 from toolkit.features import consecutive_pairs, fit_and_transform, fit_feature_space
 from toolkit.registry import discover
+from toolkit.testing._common import (
+    heavy_imports_of,
+    run_checks,
+)
 from toolkit.testing.fixtures import random_database
 
 #: Libraries a plugin module must not import at module level (``toolkit plugins`` and
 #: ``toolkit --help`` import every plugin module; these cost seconds or need a GPU stack).
-HEAVY_MODULES = ("torch", "tensorflow", "jax", "umap", "numba", "pynndescent", "matplotlib",
-                 "cv2", "h5py", "av", "skimage")
 
 
 def make_check_images(n: int = 80, size: int = 16, seed: int = 0) -> np.ndarray:
@@ -285,15 +283,7 @@ def check_module_imports_no_heavy_library(extractor):
     if module == "__main__":
         raise unittest.SkipTest(f"{type(extractor).__qualname__} is defined in __main__, "
                                 "which another process cannot import")
-    code = ("import json, sys; import importlib; importlib.import_module(%r); "
-            "print(json.dumps([m for m in %r if m in sys.modules]))" % (module, HEAVY_MODULES))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([p for p in sys.path if p]
-                                        + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, timeout=120)
-    assert out.returncode == 0, f"importing {module} failed: {out.stderr.strip()[-500:]}"
-    heavy = json.loads(out.stdout.strip().splitlines()[-1])
+    heavy = heavy_imports_of(module)
     assert not heavy, f"importing {module} imports {heavy}; import them inside the methods"
 
 
@@ -395,21 +385,6 @@ def feature_checks(extractor, entry_point_name=None):
             yield functools.partial(check, extractor)
 
 
-def check_name(check) -> str:
-    """The name of a check yielded by :func:`feature_checks` (its function's name)."""
-    return getattr(check, "func", check).__name__
-
-
-def _outcomes():
-    """Exception types that skip a check, and pytest's failure type (both BaseException)."""
-    skip, fail = [unittest.SkipTest], []
-    pytest = sys.modules.get("pytest")
-    if pytest is not None:
-        skip.append(pytest.skip.Exception)
-        fail.append(pytest.fail.Exception)
-    return tuple(skip), tuple(fail)
-
-
 def check_feature_extractor(extractor_or_class, entry_point_name=None, *,
                             expected_failed_checks=None, on_skip="warn") -> list[str]:
     """Run every conformance check on a feature extractor and report all failures together.
@@ -439,29 +414,7 @@ def check_feature_extractor(extractor_or_class, entry_point_name=None, *,
     AssertionError
         Listing every unexpected failure, with its message.
     """
-    expected = dict(expected_failed_checks or {})
-    names = [c.__name__ for c in CHECKS]
-    unknown = sorted(set(expected) - set(names))
-    if unknown:
-        raise ValueError(f"expected_failed_checks names unknown checks {unknown}; the "
-                         f"checks are {', '.join(names)}")
-    if on_skip not in ("warn", None):
-        raise ValueError(f"on_skip must be 'warn' or None, got {on_skip!r}")
-    skip_types, fail_types = _outcomes()
-    passed, failed = [], []
-    for check in feature_checks(extractor_or_class, entry_point_name):
-        name = check_name(check)
-        try:
-            check()
-        except skip_types as e:
-            if on_skip == "warn":
-                warnings.warn(f"{name} skipped: {e}", SkipTestWarning, stacklevel=2)
-        except (Exception, *fail_types) as e:  # noqa: BLE001 - collect every failure
-            if name not in expected:
-                failed.append(f"{name}: {type(e).__name__}: {e}")
-        else:
-            passed.append(name)
-    if failed:
-        raise AssertionError(f"{type(_instance(extractor_or_class)).__name__} fails "
-                             f"{len(failed)} conformance check(s):\n  " + "\n  ".join(failed))
-    return passed
+    results = run_checks(feature_checks(extractor_or_class, entry_point_name),
+                         type(_instance(extractor_or_class)).__name__, expected_failed_checks,
+                         on_skip=on_skip)
+    return [r.name for r in results if r.status == "passed"]

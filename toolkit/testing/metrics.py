@@ -306,5 +306,6 @@ def check_metric(metric_or_class, entry_point_name=None, *,
     AssertionError
         Listing every unexpected failure, with its message.
     """
-    return run_checks(metric_checks(metric_or_class, entry_point_name),
-                      type(_instance(metric_or_class)).__name__, expected_failed_checks)
+    results = run_checks(metric_checks(metric_or_class, entry_point_name),
+                         type(_instance(metric_or_class)).__name__, expected_failed_checks)
+    return [r.name for r in results if r.status == "passed"]

@@ -20,7 +20,6 @@ import functools
 import inspect
 import unittest
 import warnings
-from typing import NamedTuple
 
 import numpy as np
 from sklearn.base import clone
@@ -32,11 +31,11 @@ from toolkit.selection import Path, run_selector
 from toolkit.selection.build import build_lattice
 from toolkit.selection.costs import CostParams, f_cost, g_cost
 from toolkit.selection.targets import Targets
+from toolkit.testing._common import CheckResult, run_checks
 from toolkit.testing.features import (
     check_entry_point_name,
     check_init_stores_params,
     check_module_imports_no_heavy_library,
-    check_name,
     check_name_and_version,
     check_set_params_round_trip,
 )
@@ -394,18 +393,6 @@ CHECKS = (
 )
 
 
-class CheckResult(NamedTuple):
-    """Outcome of one check run by :func:`check_selector`.
-
-    ``status`` is ``"passed"``, ``"skipped"`` (the check does not apply; ``message`` says
-    why), ``"xfail"`` (failed, and declared in ``expected_failed_checks``) or ``"failed"``.
-    """
-
-    name: str
-    status: str
-    message: str = ""
-
-
 def selector_checks(selector, entry_point_name=None, *, exact=None):
     """Yield every check bound to ``selector``, as ``functools.partial`` objects.
 
@@ -457,23 +444,6 @@ def check_selector(selector_or_class, entry_point_name=None, *, exact=None,
     AssertionError
         Listing every unexpected failure, with its message.
     """
-    expected = dict(expected_failed_checks or {})
-    results = []
-    for check in selector_checks(selector_or_class, entry_point_name, exact=exact):
-        name = check_name(check)
-        try:
-            check()
-        except unittest.SkipTest as e:
-            results.append(CheckResult(name, "skipped", str(e)))
-        except Exception as e:  # noqa: BLE001 - collect every failure, report them together
-            status = "xfail" if name in expected else "failed"
-            results.append(CheckResult(name, status, f"{type(e).__name__}: {e}"))
-        else:
-            results.append(CheckResult(name, "passed"))
-    failed = [r for r in results if r.status == "failed"]
-    if failed:
-        sel = selector_or_class if isinstance(selector_or_class, type) else \
-            type(selector_or_class)
-        raise AssertionError(f"{sel.__name__} fails {len(failed)} conformance check(s):\n  "
-                             + "\n  ".join(f"{r.name}: {r.message}" for r in failed))
-    return results
+    sel = selector_or_class if isinstance(selector_or_class, type) else type(selector_or_class)
+    return run_checks(selector_checks(selector_or_class, entry_point_name, exact=exact),
+                      sel.__name__, expected_failed_checks)
