@@ -37,13 +37,17 @@ class PixelRMSE(Metric):
 
 
 class SSIM(Metric):
-    """Mean over frames of the SSIM of the images' luma (Gaussian window, sigma 1.5)."""
+    """Mean over frames of the SSIM of the images' luma (Gaussian window, sigma 1.5).
+
+    Equal to scikit-image's ``structural_similarity`` (``gaussian_weights=True``,
+    ``sigma=1.5``, ``use_sample_covariance=False``, ``data_range=255``) of each frame.
+    """
 
     name = "ssim"
     direction = +1
     label = "SSIM"
     needs = ("images",)
-    version = "1.0"
+    version = "2.0"  # 2.0: the border of the filtered map is left out, as scikit-image does
 
     def _score(self, pair):
         return float(np.mean(ssim(pair.rec_images, pair.syn_images)))
@@ -81,11 +85,15 @@ class WidthRMSE(HeightRMSE):
 
 
 class HeightCorr(_Geometry):
-    """Pearson correlation of the recorded and synthesised mouth height (NaN if constant)."""
+    """Pearson correlation of the recorded and synthesised mouth height.
+
+    A constant synthesis scores 0; only a constant recording gives NaN.
+    """
 
     name = "height_corr"
     direction = +1
     label = "mouth height correlation"
+    version = "2.0"  # 2.0: a constant synthesis scores 0 instead of NaN
     column = 0
 
     def _score(self, pair):
@@ -93,7 +101,7 @@ class HeightCorr(_Geometry):
 
 
 class WidthCorr(HeightCorr):
-    """Pearson correlation of the recorded and synthesised mouth width (NaN if constant)."""
+    """Pearson correlation of the recorded and synthesised mouth width (0 if it is constant)."""
 
     name = "width_corr"
     label = "mouth width correlation"
@@ -114,16 +122,19 @@ class ArticulationRMSE(Metric):
 
 
 class ChangeMeanRatio(Metric):
-    """Mean frame-to-frame pixel change of the synthesis over the recording's (1: as smooth)."""
+    """Mean frame-to-frame pixel change of the synthesis over the recording's (1: as smooth).
+
+    Over the transitions between frames that are consecutive in the recording.
+    """
 
     name = "change_mean_ratio"
     direction = 0  # its optimum is 1, not an end of the scale: reported, never ranked
     label = "mean frame change / recording's"
     needs = ("images",)
-    version = "1.0"
+    version = "2.0"  # 2.0: only frames consecutive in the recording are compared
 
     def _score(self, pair):
-        return change_ratio(pair.rec_images, pair.syn_images)
+        return change_ratio(pair.rec_images, pair.syn_images, counted=pair.recorded_steps())
 
 
 class ChangeP95Ratio(ChangeMeanRatio):
@@ -133,33 +144,43 @@ class ChangeP95Ratio(ChangeMeanRatio):
     label = "95th pct frame change / recording's"
 
     def _score(self, pair):
-        return change_ratio(pair.rec_images, pair.syn_images, 95)
+        return change_ratio(pair.rec_images, pair.syn_images, 95, counted=pair.recorded_steps())
 
 
 class JumpsPerSecond(Metric):
-    """Transitions that do not continue a recording, per second of speech."""
+    """Transitions that do not continue a recording, per second of transitions.
+
+    Counted over the transitions between frames consecutive in the recording: ``fps``
+    times the fraction of them that jump (NaN for a sequence with none).
+    """
 
     name = "jumps_per_s"
     direction = -1
     label = "jumps per second"
     needs = ()
-    version = "1.0"
+    version = "2.0"  # 2.0: per counted transition, only between consecutive recorded frames
 
     def _score(self, pair):
-        return jumps(pair.syn_os, pair.syn_fn) / pair.duration
+        steps = pair.recorded_steps()
+        if not steps.any():
+            return float("nan")
+        return jumps(pair.syn_os, pair.syn_fn, steps) * pair.fps / steps.sum()
 
 
 class MeanRun(Metric):
-    """Mean length of the runs of consecutive recorded frames in the synthesis."""
+    """Mean length of the runs of consecutive recorded frames in the synthesis.
+
+    A run also ends where the recording lacks frames (nothing is scored there).
+    """
 
     name = "mean_run"
     direction = +1
     label = "mean run of recorded frames"
     needs = ()
-    version = "1.0"
+    version = "2.0"  # 2.0: runs end at the recording's missing frames
 
     def _score(self, pair):
-        return float(run_lengths(np.asarray(pair.syn_os), np.asarray(pair.syn_fn)).mean())
+        return float(run_lengths(pair.syn_os, pair.syn_fn, pair.recorded_steps()).mean())
 
 
 class FeatureDistance(Metric):

@@ -3,8 +3,9 @@
 For each combination the test sequence is synthesised from its own phone alignment alone,
 with its own frames excluded from the candidates and the features fitted without any test
 sequence (:mod:`toolkit.evaluation.protocol`), then scored against the recording. Results
-are summarised with bootstrap confidence intervals and paired tests
-(:mod:`toolkit.evaluation.stats`) into one versioned results dictionary, which
+are summarised over the sequences every combination completed, with BCa bootstrap
+confidence intervals and paired tests against the best combination
+(:mod:`toolkit.evaluation.stats`), into one versioned results dictionary, which
 :mod:`toolkit.evaluation.results` writes as ``results.json`` and ``results.csv``; the reports
 are rendered from that file alone (:mod:`toolkit.report`).
 
@@ -36,7 +37,14 @@ from toolkit.evaluation.results import (
     metric_metadata,
     plugin_versions,
 )
-from toolkit.evaluation.stats import bootstrap_ci, pairwise_tests
+from toolkit.evaluation.stats import (
+    attainable,
+    bootstrap_ci,
+    min_signed_rank_p,
+    pairwise_tests,
+    sequences_needed,
+    tests_against_best,
+)
 from toolkit.features import fit_feature_space
 from toolkit.progress import progress as bar
 from toolkit.registry import get_feature_extractor, get_metric, get_selector
@@ -132,6 +140,10 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         m = score_path(db, spaces[f].features, o, out["indices"], out["seconds"], metrics)
         m["selected"] = selected_runs(db, out["indices"])
         combos[key]["sequences"][name] = m
+        if m["status"] != "ok":
+            combos[key]["status"] = "failed"
+            combos[key]["error"] = combos[key]["error"] or f"{name}: {m['error']}"
+            continue
         paths[(key, o)] = out
     for key, c in combos.items():
         got = [paths[(key, o)] for o in test_os if (key, o) in paths]
@@ -181,8 +193,35 @@ def selected_runs(db, indices) -> list:
     return [[db.sequence_names[os_[a]], int(fn[a]), int(b - a)] for a, b in zip(starts, ends)]
 
 
+def common_sequences(combos: dict) -> tuple[list, list]:
+    """The combinations that completed any sequence, and the sequences all of them completed.
+
+    Returns
+    -------
+    keys : list of str
+        Combinations with at least one sequence of status "ok" (those that take part).
+    common : list of str
+        Sequence names every one of them completed, in the order of the first.
+    """
+    done = {k: [s for s, m in c["sequences"].items() if m.get("status") == "ok"]
+            for k, c in combos.items()}
+    keys = [k for k, seqs in done.items() if seqs]
+    if not keys:
+        return [], []
+    shared = set.intersection(*(set(done[k]) for k in keys))
+    return keys, [s for s in done[keys[0]] if s in shared]
+
+
 def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int) -> dict:
-    """Means with bootstrap CIs per combination and metric, and paired tests per metric.
+    """Means with BCa bootstrap CIs, the best combination and paired tests, per metric.
+
+    Every statistic of a metric is taken over the same sequences for all combinations: the
+    sequences every combination that took part completed (:func:`common_sequences`) and on
+    which the metric has a finite value for all of them. "Not significantly different from
+    the best" is a paired Wilcoxon test of each combination against the best one, Holm over
+    those ``k - 1`` tests; when that many sequences cannot give significance at ``alpha``
+    at all (:func:`toolkit.evaluation.stats.attainable`) the entry says so. An all-pairs
+    table is kept as supplementary information.
 
     Parameters
     ----------
@@ -191,26 +230,68 @@ def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int)
     metrics : dict
         The results' metric metadata (:func:`toolkit.evaluation.results.metric_metadata`):
         their order, ``direction`` (which is best; 0: none) and ``needs`` (timings are
-        not tested: they measure the machine, not the synthesis).
+        not tested: they measure the machine, not the synthesis; a metric that needs the
+        feature coordinates is in each feature space's own units, so it is neither ranked
+        nor tested across feature spaces).
+
+    Returns
+    -------
+    dict
+        ``common`` (the sequences used and how many per metric), ``means``
+        (combination -> metric -> mean, ci_low, ci_high, n), ``best`` (metric ->
+        combination), ``vs_best`` (metric -> the tests against the best and whether
+        significance is attainable), ``tests`` (metric -> all-pairs rows, supplementary)
+        and ``alpha``.
     """
+    keys, common = common_sequences(combos)
+    space = {k: combos[k]["features"] for k in keys}
+    one_space = len(set(space.values())) <= 1
+    means: dict[str, dict] = {k: {} for k in combos}
     per_metric: dict[str, dict] = {}
-    means: dict[str, dict] = {}
-    for key, c in combos.items():
-        seqs = {s: m for s, m in c["sequences"].items() if m.get("status") == "ok"}
-        means[key] = {}
-        for metric in metrics:
-            vals = {s: m[metric] for s, m in seqs.items() if metric in m}
-            if not vals:
-                continue
-            mean, lo, hi, n = bootstrap_ci(list(vals.values()), n_boot, seed=seed)
-            means[key][metric] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
-            per_metric.setdefault(metric, {})[key] = vals
-    tests = {metric: pairwise_tests(v, alpha) for metric, v in per_metric.items()
-             if len(v) > 1 and "timing" not in metrics[metric]["needs"]}
-    best = {}
-    for metric, meta in metrics.items():
-        cand = {k: v[metric]["mean"] for k, v in means.items()
-                if metric in v and np.isfinite(v[metric]["mean"])}
-        if meta["direction"] and cand:
-            best[metric] = (max if meta["direction"] > 0 else min)(cand, key=cand.get)
-    return {"means": means, "tests": tests, "best": best, "alpha": alpha}
+    used: dict[str, int] = {}
+    for metric in metrics:
+        have = [k for k in keys if any(metric in combos[k]["sequences"][s] for s in common)]
+        seqs = [s for s in common
+                if all(np.isfinite(_value(combos[k]["sequences"][s], metric)) for k in have)]
+        if not have:
+            continue
+        used[metric] = len(seqs)
+        per_metric[metric] = {k: {s: combos[k]["sequences"][s][metric] for s in seqs}
+                              for k in have}
+        for k in have:
+            mean, lo, hi, n = bootstrap_ci(list(per_metric[metric][k].values()), n_boot,
+                                           seed=seed)
+            means[k][metric] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
+    best, vs_best, tests = {}, {}, {}
+    for metric, per in per_metric.items():
+        meta = metrics[metric]
+        timing = "timing" in meta["needs"]
+        own_units = "features" in meta["needs"]
+        if not timing and len(per) > 1:
+            rows = pairwise_tests(per, alpha, groups=space if own_units else None)
+            if rows:
+                tests[metric] = rows
+        cand = {k: means[k][metric]["mean"] for k in per
+                if np.isfinite(means[k][metric]["mean"])}
+        if not meta["direction"] or not cand or (own_units and not one_space):
+            continue
+        best[metric] = (max if meta["direction"] > 0 else min)(cand, key=cand.get)
+        if timing or len(per) < 2:
+            continue
+        m = len(per) - 1
+        n = used[metric]
+        vs_best[metric] = {
+            "best": best[metric], "n_tests": m, "n_sequences": n,
+            "min_p_holm": min(1.0, m * min_signed_rank_p(n)),
+            "attainable": attainable(n, m, alpha), "sequences_needed": sequences_needed(m, alpha),
+            "tests": tests_against_best(per, best[metric], alpha),
+        }
+    return {"common": {"sequences": common, "n": len(common),
+                       "of": len({s for c in combos.values() for s in c["sequences"]}),
+                       "combinations": keys, "per_metric": used},
+            "means": means, "best": best, "vs_best": vs_best, "tests": tests, "alpha": alpha}
+
+
+def _value(m: dict, metric: str) -> float:
+    v = m.get(metric)
+    return float("nan") if v is None else float(v)

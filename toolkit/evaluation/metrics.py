@@ -54,8 +54,11 @@ class SequencePair:
     """A synthesised sequence and its recording, frame by frame: what a metric scores.
 
     Frame ``t`` of the synthesis was selected for the target of recorded frame ``t``. Every
-    array has ``T`` rows (the frames scored). The optional inputs are None where the
-    database (or the caller) lacks them; :data:`NEED_FIELDS` says which need is which field.
+    array has ``T`` rows (the frames scored: those the recording has). Where ingest left
+    frames out (no face found), two consecutive rows are not consecutive frames: measures
+    of change between frames use only the transitions :meth:`recorded_steps` marks. The
+    optional inputs are None where the database (or the caller) lacks them;
+    :data:`NEED_FIELDS` says which need is which field.
 
     Attributes
     ----------
@@ -110,6 +113,11 @@ class SequencePair:
     def duration(self) -> float:
         """Seconds of speech, ``T / fps``."""
         return self.frames / self.fps
+
+    def recorded_steps(self) -> np.ndarray:
+        """For each transition t-1 -> t, shape (T - 1,): whether frames t-1 and t are
+        consecutive in the recording (False across frames the recording lacks)."""
+        return natural_steps(self.rec_os, self.rec_fn)
 
     def provides(self) -> frozenset:
         """The needs this pair meets (every field of the need is present)."""
@@ -290,49 +298,112 @@ def pixel_rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d * d)))
 
 
-def ssim(a: np.ndarray, b: np.ndarray, sigma: float = 1.5) -> np.ndarray:
+#: SSIM's Gaussian window (Wang et al. 2004; scikit-image's ``gaussian_weights=True``).
+SSIM_SIGMA = 1.5
+#: Truncation of the window in standard deviations: an 11-tap filter at sigma 1.5.
+SSIM_TRUNCATE = 3.5
+
+
+def ssim(a: np.ndarray, b: np.ndarray, sigma: float = SSIM_SIGMA) -> np.ndarray:
     """Per-frame SSIM of the luma of two stacks (Wang et al. 2004, Gaussian window).
+
+    The same number as scikit-image's ``structural_similarity(x, y, data_range=255,
+    gaussian_weights=True, sigma=sigma, use_sample_covariance=False)`` on each frame's luma
+    (:func:`grey`): Gaussian-weighted means, population (co)variances, ``K1 = 0.01``,
+    ``K2 = 0.03``, and the mean of the SSIM map without its border of one filter radius
+    (where the reflected padding would decide the value). All frames are filtered at once.
 
     Parameters
     ----------
     a, b : ndarray of shape (n, h, w, 3), uint8
+        ``h`` and ``w`` at least the window width, ``2 * int(3.5 * sigma + 0.5) + 1``
+        (11 at the default sigma).
 
     Returns
     -------
     ndarray of shape (n,)
+
+    Raises
+    ------
+    ValueError
+        When the images are smaller than the window.
     """
     from scipy.ndimage import gaussian_filter
 
     x, y = grey(a), grey(b)
+    radius = int(SSIM_TRUNCATE * sigma + 0.5)
+    if min(x.shape[1:]) < 2 * radius + 1:
+        raise ValueError(f"SSIM needs images of at least {2 * radius + 1} x {2 * radius + 1} "
+                         f"pixels (its Gaussian window at sigma {sigma:g}); got "
+                         f"{x.shape[1]} x {x.shape[2]}")
     c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
     s = (0, sigma, sigma)
 
     def blur(z):
-        return gaussian_filter(z, s, mode="reflect", truncate=3.5)
+        return gaussian_filter(z, s, mode="reflect", truncate=SSIM_TRUNCATE)
 
     mx, my = blur(x), blur(y)
     vx = blur(x * x) - mx * mx
     vy = blur(y * y) - my * my
     cxy = blur(x * y) - mx * my
     m = ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
-    return m.reshape(len(m), -1).mean(axis=1)
+    inner = m[:, radius:m.shape[1] - radius, radius:m.shape[2] - radius]
+    return inner.reshape(len(inner), -1).mean(axis=1, dtype=np.float64)
 
 
-def frame_changes(images: np.ndarray) -> np.ndarray:
-    """RMSE between consecutive frames, shape (n - 1,)."""
-    if len(images) < 2:
+def natural_steps(os: np.ndarray, fn: np.ndarray) -> np.ndarray:
+    """For each transition t-1 -> t, whether it continues a recording (same os, fn + 1).
+
+    Of a recording's own frames: whether frames t-1 and t are consecutive in it (False
+    where ingest left frames out between them).
+    """
+    os = np.asarray(os)
+    fn = np.asarray(fn)
+    return (os[1:] == os[:-1]) & (fn[1:] - fn[:-1] == 1)
+
+
+def _steps(n: int, counted) -> np.ndarray:
+    if counted is None:
+        return np.ones(max(n - 1, 0), bool)
+    counted = np.asarray(counted, bool).reshape(-1)
+    if len(counted) != max(n - 1, 0):
+        raise ValueError(f"counted must have one entry per transition ({max(n - 1, 0)}), "
+                         f"got {len(counted)}")
+    return counted
+
+
+def frame_changes(images: np.ndarray, counted=None) -> np.ndarray:
+    """RMSE between consecutive frames, for the transitions ``counted``.
+
+    Parameters
+    ----------
+    images : ndarray of shape (n, h, w, 3)
+    counted : ndarray of shape (n - 1,), bool, optional
+        Which transitions t-1 -> t to measure (default all); the scoring passes the
+        recording's consecutive frames (:meth:`SequencePair.recorded_steps`).
+
+    Returns
+    -------
+    ndarray of shape (counted.sum(),)
+    """
+    steps = _steps(len(images), counted)
+    t = np.flatnonzero(steps) + 1
+    if not len(t):
         return np.zeros(0)
-    d = np.diff(images.astype(np.float32), axis=0)
+    d = images[t].astype(np.float32) - images[t - 1].astype(np.float32)
     return np.sqrt(np.mean(d.reshape(len(d), -1) ** 2, axis=1)).astype(np.float64)
 
 
-def change_ratio(rec_images: np.ndarray, syn_images: np.ndarray, percentile=None) -> float:
+def change_ratio(rec_images: np.ndarray, syn_images: np.ndarray, percentile=None,
+                 counted=None) -> float:
     """A statistic of the synthesis's frame-to-frame changes over the recording's.
 
-    The mean (``percentile=None``) or a percentile of :func:`frame_changes`; 1 means as
-    smooth as the recording, more means jumpier, less means frozen. NaN for one frame.
+    The mean (``percentile=None``) or a percentile of :func:`frame_changes` over the
+    transitions ``counted`` (default all); 1 means as smooth as the recording, more means
+    jumpier, less means frozen. NaN when no transition is counted.
     """
-    rc, sc = frame_changes(rec_images), frame_changes(syn_images)
+    rc = frame_changes(rec_images, counted)
+    sc = frame_changes(syn_images, counted)
     if not len(rc):
         return float("nan")
     if percentile is None:
@@ -340,31 +411,41 @@ def change_ratio(rec_images: np.ndarray, syn_images: np.ndarray, percentile=None
     return float(np.percentile(sc, percentile) / max(np.percentile(rc, percentile), 1e-9))
 
 
-def natural_steps(os: np.ndarray, fn: np.ndarray) -> np.ndarray:
-    """For each transition t-1 -> t, whether it continues a recording (same os, fn + 1)."""
-    return (os[1:] == os[:-1]) & (fn[1:] - fn[:-1] == 1)
+def jumps(os: np.ndarray, fn: np.ndarray, counted=None) -> int:
+    """Transitions of a selected sequence that do not continue a recording.
+
+    Only the transitions ``counted`` (default all) are looked at.
+    """
+    os = np.asarray(os)
+    return int((~natural_steps(os, fn) & _steps(len(os), counted)).sum())
 
 
-def jumps(os: np.ndarray, fn: np.ndarray) -> int:
-    """Transitions of a selected sequence that do not continue a recording."""
-    return int((~natural_steps(np.asarray(os), np.asarray(fn))).sum())
+def run_lengths(os: np.ndarray, fn: np.ndarray, counted=None) -> np.ndarray:
+    """Lengths of the runs of consecutive recorded frames in a selected sequence.
 
-
-def run_lengths(os: np.ndarray, fn: np.ndarray) -> np.ndarray:
-    """Lengths of the runs of consecutive recorded frames in a selected sequence."""
+    A run ends at a jump and, when ``counted`` is given, at every transition not counted
+    (frames the recording lacks between them: nothing is known about the selection there).
+    """
+    os = np.asarray(os)
     if len(os) == 0:
         return np.zeros(0, int)
-    breaks = np.flatnonzero(~natural_steps(os, fn)) + 1
+    breaks = np.flatnonzero(~natural_steps(os, fn) | ~_steps(len(os), counted)) + 1
     edges = np.concatenate([[0], breaks, [len(os)]])
     return np.diff(edges)
 
 
 def pearson(a: np.ndarray, b: np.ndarray) -> float:
-    """Pearson correlation; NaN when either trajectory is constant."""
+    """Pearson correlation of a recorded trajectory ``a`` and a synthesised one ``b``.
+
+    A constant synthesis gives 0 (it follows none of the recording's movement: a score,
+    not a missing value); a constant recording, where correlation is undefined, gives NaN.
+    """
     a = np.asarray(a, float)
     b = np.asarray(b, float)
-    if len(a) < 2 or a.std() == 0 or b.std() == 0:
+    if len(a) < 2 or a.std() == 0:
         return float("nan")
+    if b.std() == 0:
+        return 0.0
     return float(np.corrcoef(a, b)[0, 1])
 
 

@@ -3,18 +3,26 @@ recorded sequence is re-synthesised from its phones alone, and how the result is
 against its recording.
 
 Split by sequence, never by frame: a test sequence's frames are never candidates when it
-is synthesised, and the features are fitted without it. :func:`select_one` is the unit of
-work that ``toolkit compare`` and ``toolkit train`` send to worker processes (it takes the
-light database, without images); :func:`score_path` runs in the parent, which has them.
+is synthesised, and the features are fitted without it. A recording may lack frames (ingest
+leaves out frames without a face): the sequence is synthesised over its whole frame range,
+``fn = 0 .. max``, from its alignment (:func:`sequence_targets`), and scored on the frames
+the recording has. :func:`select_one` is the unit of work that ``toolkit compare`` and
+``toolkit train`` send to worker processes (it takes the light database, without images);
+:func:`score_path` runs in the parent, which has them.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import traceback
 
 import numpy as np
 
+import toolkit
+import toolkit.evaluation
+import toolkit.selection
+from toolkit.cache import source_fingerprint
 from toolkit.data.database import load_database
 from toolkit.errors import ConfigError
 from toolkit.evaluation.metrics import (
@@ -26,6 +34,7 @@ from toolkit.evaluation.metrics import (
 )
 from toolkit.registry import get_selector
 from toolkit.selection import synthesise
+from toolkit.selection.targets import Targets, targets_from_alignment
 from toolkit.speaker.builtin import builtin_database
 
 
@@ -59,19 +68,75 @@ def light_database(db):
     )
 
 
+def sequence_targets(db, os_) -> Targets:
+    """The targets of recorded sequence ``os_`` over its whole frame range, ``fn = 0 .. max``.
+
+    Target ``i`` is the phone of frame ``fn = i`` by the frame-centre rule of the
+    sequence's stored alignment, also at frames the recording lacks. A database without
+    stored alignments gives each frame its own label, and a missing frame the label of
+    the nearest recorded frame before it (after it, at the start).
+    """
+    idx = db.sequence_indices(os_)
+    fn = np.asarray(db.fn[idx], int)
+    n_frames = int(fn.max()) + 1
+    seg = db.segments
+    if seg is not None and np.any(np.asarray(seg["os"]) == os_):
+        return targets_from_alignment(db.alignment(os_), db.fps, db.inventory,
+                                      n_frames=n_frames)
+    have = np.zeros(n_frames, bool)
+    have[fn] = True
+    # nearest recorded frame at or before each frame (the first recorded one before it)
+    last = np.maximum.accumulate(np.where(have, np.arange(n_frames), -1))
+    last[last < 0] = fn.min()
+    label = np.empty(n_frames, int)
+    label[fn] = db.phone[idx]
+    name = db.sequence_names[os_] if os_ < db.n_sequences else str(os_)
+    return Targets(label[last], db.fps, db.inventory, source=f"{name} (frames)")
+
+
+def code_fingerprint(selector_name: str, metrics=()) -> str:
+    """The code a synthesis and its scores are computed by, for cache keys: the toolkit's
+    version and the source of the selector plugin, of the metric plugins, and of
+    :mod:`toolkit.selection` and :mod:`toolkit.evaluation`
+    (:func:`toolkit.cache.source_fingerprint`).
+
+    Parameters
+    ----------
+    selector_name : str
+        Entry-point name of the selector.
+    metrics : sequence of Metric
+        The metrics that score (instances or classes).
+    """
+    classes = [m if isinstance(m, type) else type(m) for m in metrics]
+    return (f"{toolkit.__version__}:" + source_fingerprint(
+        get_selector(selector_name), *classes, toolkit.selection, toolkit.evaluation))
+
+
+def features_digest(features) -> str:
+    """SHA-256 of a feature matrix's shape, dtype and values (what a selection reads)."""
+    a = np.ascontiguousarray(features)
+    h = hashlib.sha256(f"{a.shape}{a.dtype.str}".encode())
+    h.update(a.data)
+    return h.hexdigest()
+
+
 def select_one(light_db, features, os_, test_os, selector_name, selector_params, params,
                 allow_own):
-    """Synthesise one test sequence; returns a plain dict (or the error).
+    """Synthesise one test sequence over its whole frame range; a plain dict (or the error).
 
-    ``seconds`` is the lattice construction plus the selection, both timed by the toolkit
+    The targets are :func:`sequence_targets`; the candidates exclude every sequence of
+    ``test_os`` (``os_`` too, unless ``allow_own``). ``seconds`` is the lattice
+    construction plus the selection, both timed by the toolkit
     (:func:`~toolkit.selection.synthesise` and :func:`~toolkit.selection.run_selector`, which
     also limits BLAS to one thread), never by the selector.
     """
     try:
         selector = get_selector(selector_name)(**selector_params)
-        exclude = [o for o in test_os if o != os_]  # the target itself is excluded by synthesise
-        path = synthesise(light_db, features, os_, selector=selector, params=params,
-                          exclude_os=exclude, allow_own=allow_own)
+        exclude = {int(o) for o in test_os if o != os_}
+        if not allow_own:
+            exclude.add(int(os_))
+        path = synthesise(light_db, features, targets=sequence_targets(light_db, os_),
+                          selector=selector, params=params, exclude_os=sorted(exclude))
         seconds = path.info["lattice_seconds"] + path.seconds
         return {"ok": True, "indices": np.asarray(path.indices, int), "tc": np.asarray(path.tc),
                 "g": np.asarray(path.g), "f": np.asarray(path.f), "cc": np.asarray(path.cc),
@@ -84,9 +149,10 @@ def select_one(light_db, features, os_, test_os, selector_name, selector_params,
 def score_path(db, features, os_, indices, seconds, metrics=None) -> dict:
     """Scores of one selected path against the recording of sequence ``os_``.
 
-    The path has one sample per target frame ``i`` (frame-centre sampling of the
-    alignment); it is compared with the recorded sample whose ``fn`` is ``i``. Frames the
-    recording lacks (left out at ingest) are skipped.
+    The path has one sample per target frame ``i`` (:func:`sequence_targets`); it is
+    compared with the recorded sample whose ``fn`` is ``i``. Frames the recording lacks
+    (left out at ingest) are not scored, and changes between frames are measured only
+    between frames consecutive in the recording (:class:`SequencePair`).
 
     Parameters
     ----------
@@ -96,8 +162,10 @@ def score_path(db, features, os_, indices, seconds, metrics=None) -> dict:
     Returns
     -------
     dict
-        ``status``, ``frames`` (scored), ``jumps`` of the path, one value per metric and,
-        where metrics raised, ``failed_metrics`` (name -> error).
+        ``status`` ("ok"), ``frames`` (scored), ``jumps`` of the path between consecutive
+        recorded frames, one value per metric and, where metrics raised,
+        ``failed_metrics`` (name -> error). A path that shares no frame with the recording
+        gives ``status`` "failed" and its ``error``.
     """
     if metrics is None:
         metrics = select_metrics((), provided_inputs(db))
@@ -107,12 +175,17 @@ def score_path(db, features, os_, indices, seconds, metrics=None) -> dict:
     frames = np.arange(len(indices))
     pos = np.searchsorted(rec_fn, frames)
     ok = (pos < len(rec_fn)) & (rec_fn[np.minimum(pos, len(rec_fn) - 1)] == frames)
+    if not ok.any():
+        name = db.sequence_names[os_] if os_ < db.n_sequences else str(os_)
+        have = f"frames {rec_fn.min()}..{rec_fn.max()}" if len(rec_fn) else "no frames"
+        return {"status": "failed", "error": f"the selected path of {len(indices)} frames "
+                f"shares no frame with the recording of {name} ({have})"}
     rec = rec_idx[pos[ok]]
     syn = indices[ok]
     pair = SequencePair.from_database(db, rec, syn, features=features, select_seconds=seconds)
     scores, failed = score_sequence(pair, metrics)
-    m = {"status": "ok", "frames": pair.frames, "jumps": jumps(pair.syn_os, pair.syn_fn),
-         **scores}
+    m = {"status": "ok", "frames": pair.frames,
+         "jumps": jumps(pair.syn_os, pair.syn_fn, pair.recorded_steps()), **scores}
     if failed:
         m["failed_metrics"] = failed
     return m

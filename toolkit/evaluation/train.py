@@ -42,6 +42,8 @@ from toolkit.config import dumps
 from toolkit.errors import ConfigError
 from toolkit.evaluation.metrics import provided_inputs, select_metrics
 from toolkit.evaluation.protocol import (
+    code_fingerprint,
+    features_digest,
     light_database,
     open_database,
     score_path,
@@ -120,8 +122,12 @@ class Evaluator:
         self.store = Path(store) if store else None
         self.done: dict[str, dict] = {}
         self._light = None
+        # the code and the feature values too: an edited plugin or toolkit, or a refitted
+        # space, never serves the old evaluations
+        code = code_fingerprint(selector_name, select_metrics((), provided_inputs(db)))
         ident = json.dumps([db.content_hash, space.name, space.params, self.targets_os,
-                            self.exclude_os, selector_name, self.selector_params, objective],
+                            self.exclude_os, selector_name, self.selector_params, objective,
+                            code, features_digest(space.features)],
                            sort_keys=True, default=str)
         self.ident = hashlib.sha256(ident.encode()).hexdigest()[:16]
         if self.store and self.store.exists():

@@ -26,14 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.cache import cache_dir
+import toolkit
+import toolkit.features  # this stage's package, whose source is part of the cache key
+from toolkit.cache import cache_dir, source_fingerprint
 from toolkit.errors import ConfigError, ToolkitError
 from toolkit.files import atomic_path
 from toolkit.progress import progress as bar
 from toolkit.registry import get_feature_extractor
 
-__all__ = ["FeatureSpace", "consecutive_pairs", "fit_and_transform", "fit_feature_space",
-           "median_step", "CACHE_FORMAT"]
+__all__ = ["FeatureSpace", "code_fingerprint", "consecutive_pairs", "fit_and_transform",
+           "fit_feature_space", "median_step", "CACHE_FORMAT"]
 
 #: Bumped whenever the cached file layout or the scaling rule changes (part of the key).
 CACHE_FORMAT = 1
@@ -195,11 +197,24 @@ def _jsonable(params: dict) -> str:
     return json.dumps(params, sort_keys=True, default=repr)
 
 
-def cache_key(db_hash: str, name: str, version: str, params: dict, exclude_os) -> str:
-    """SHA-256 of everything a fitted space depends on."""
+def code_fingerprint(cls) -> str:
+    """The code a feature space of plugin class ``cls`` is computed by: the toolkit's
+    version, and the source of the plugin (its module, or its subpackage) and of
+    :mod:`toolkit.features` (:func:`toolkit.cache.source_fingerprint`)."""
+    return f"{toolkit.__version__}:{source_fingerprint(cls, toolkit.features)}"
+
+
+def cache_key(db_hash: str, name: str, version: str, params: dict, exclude_os,
+              code: str = "") -> str:
+    """SHA-256 of everything a fitted space depends on.
+
+    ``code`` is :func:`code_fingerprint` of the plugin class, so that a changed plugin or
+    toolkit never serves a space the old code fitted.
+    """
     blob = json.dumps({"format": CACHE_FORMAT, "db": db_hash, "plugin": name,
                        "version": str(version), "params": _jsonable(params),
-                       "exclude_os": sorted(int(o) for o in exclude_os)}, sort_keys=True)
+                       "exclude_os": sorted(int(o) for o in exclude_os), "code": code},
+                      sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -342,7 +357,7 @@ def fit_feature_space(db, name, params: dict | None = None, *, exclude_os=(),
     if not train.any():
         raise ConfigError("exclude_os leaves no training samples to fit the feature space on")
 
-    key = cache_key(db.content_hash, name, version, full_params, exclude)
+    key = cache_key(db.content_hash, name, version, full_params, exclude, code_fingerprint(cls))
     path = None
     if use_cache:
         folder = Path(cache_dir) if cache_dir is not None else _default_cache_dir()

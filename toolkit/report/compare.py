@@ -43,14 +43,64 @@ def _better(direction) -> str:
 
 
 def _not_worse_than_best(res, metric, key):
-    """True when ``key`` is not significantly different from the best on ``metric``."""
-    best = res["summary"]["best"].get(metric)
-    if best is None or key == best:
+    """True when ``key`` is not significantly different from the best on ``metric``.
+
+    From the tests against the best (``summary.vs_best``); never where those tests could
+    not reach significance at all with this many sequences (the report says so instead).
+    """
+    vb = (res["summary"].get("vs_best") or {}).get(metric)
+    if not vb or not vb["attainable"] or key == vb["best"]:
         return False
-    for t in res["summary"]["tests"].get(metric, []):
-        if {t["a"], t["b"]} == {best, key}:
+    for t in vb["tests"]:
+        if t["b"] == key:
             return not t["significant"]
     return False
+
+
+def _alpha(res) -> str:
+    return f"{res['summary']['alpha']:g}"
+
+
+def legend(res) -> str:
+    """What the marks of the summary table mean."""
+    return ("* best; ~ not significantly different from the best: a two-sided paired "
+            "Wilcoxon signed-rank test of each combination against the best, over the test "
+            "sequences, Holm-adjusted over those k - 1 tests of the metric, "
+            f"alpha = {_alpha(res)}. Informational metrics have no best; timings are "
+            "ranked but not tested.")
+
+
+def statistics_notes(res) -> list:
+    """Sentences on what the statistics cover: the common set of sequences, and metrics
+    whose tests against the best cannot reach significance with that many sequences."""
+    summ = res["summary"]
+    out = []
+    common = summ.get("common")
+    if common is not None:
+        n, of = common["n"], common["of"]
+        if not n:
+            out.append(f"No test sequence was completed by every combination (of {of}): no "
+                       "means, ranks or tests.")
+        else:
+            out.append(f"Means, intervals, ranks and tests are over the {n} of {of} test "
+                       "sequences that every combination completed"
+                       + (": " + ", ".join(common["sequences"]) if n < of else "") + ".")
+            fewer = [f"{m} ({k})" for m, k in (common.get("per_metric") or {}).items() if k < n]
+            if fewer:
+                out.append("Fewer where a metric has no value on some sequence for some "
+                           "combination (failed, or undefined): " + ", ".join(fewer) + ".")
+    groups: dict = {}
+    for m, vb in (summ.get("vs_best") or {}).items():
+        if not vb["attainable"]:
+            groups.setdefault((vb["n_sequences"], vb["n_tests"], vb["sequences_needed"],
+                               vb["min_p_holm"]), []).append(m)
+    for (n, k1, need, pmin), ms in groups.items():
+        out.append(f"Too few test sequences to test against the best: with {n} sequences and "
+                   f"{k1} test{'s' if k1 != 1 else ''} against the best, the smallest "
+                   f"Holm-adjusted p-value the exact signed-rank test can give is "
+                   f"{fmt(pmin)}, not below alpha = {_alpha(res)}; so no difference is "
+                   f"marked for {', '.join(ms)}. At least {need} test sequences are needed.")
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -101,10 +151,12 @@ def figures(res) -> dict:
             ax.tick_params(axis="y", labelsize=8)
         for ax in list(axes.flat)[len(metrics):]:
             ax.axis("off")
-        fig.suptitle("Means over test sequences with bootstrap 95% confidence intervals", fontsize=11)
+        fig.suptitle("Means over the common test sequences with BCa bootstrap 95% confidence "
+                     "intervals", fontsize=11)
         fig.tight_layout()
-        figs["metrics"] = (fig_png(fig), "Metric means over the test sequences, with bootstrap "
-                           "95% confidence intervals (colour: feature space, hatching: selector).")
+        figs["metrics"] = (fig_png(fig), "Metric means over the test sequences every combination "
+                           "completed, with BCa bootstrap 95% confidence intervals (colour: "
+                           "feature space, hatching: selector).")
 
     ill = res.get("illustrations") or {}
     # recorded vs synthesised mouth height
@@ -112,18 +164,22 @@ def figures(res) -> dict:
         fps = ill["fps"]
         rec = np.array(ill["recorded_height"], float)
         fig, ax = plt.subplots(figsize=(12, 3.8))
-        t = np.arange(len(rec)) / fps
-        ax.plot(t, rec, color="black", lw=2.2, label="recorded")
+        rec_fn = np.array(ill.get("recorded_fn") or np.arange(len(rec)), float)
+        # a gap in the recording (frames left out at ingest) is a gap in its line
+        gap = np.flatnonzero(np.diff(rec_fn) != 1) + 1
+        ax.plot(np.insert(rec_fn / fps, gap, np.nan), np.insert(rec, gap, np.nan),
+                color="black", lw=2.2, label="recorded")
         for k, h in sorted(ill["synthesised_height"].items()):
             h = np.array(h, float)
             ax.plot(np.arange(len(h)) / fps, h, lw=1.2, label=k)
         ph = ill["phones"]
         change = [0] + [i for i in range(1, len(ph)) if ph[i] != ph[i - 1]]
+        at = list(rec_fn) + [rec_fn[-1] + 1]
         for a, b in zip(change, change[1:] + [len(ph)]):
-            ax.axvline(a / fps, color="#dddddd", lw=0.6, zorder=0)
+            ax.axvline(at[a] / fps, color="#dddddd", lw=0.6, zorder=0)
             if ph[a] not in ("SIL", "SP"):
-                ax.text((a + b) / 2 / fps, 1.01, ph[a], ha="center", va="bottom", fontsize=7,
-                        transform=ax.get_xaxis_transform())
+                ax.text((at[a] + at[b]) / 2 / fps, 1.01, ph[a], ha="center", va="bottom",
+                        fontsize=7, transform=ax.get_xaxis_transform())
         ax.set_xlabel("time (s)")
         ax.set_ylabel("mouth height (px)")
         ax.set_title(f"Mouth height of test sequence {ill['sequence']}: \"{ill['text']}\"",
@@ -229,10 +285,10 @@ def figures(res) -> dict:
 # tables
 # --------------------------------------------------------------------------------------
 def summary_rows(res, metrics=None):
-    """(header, rows) of the summary table: mean [95% CI] per combination and metric.
+    """(header, rows) of the summary table: the mean per combination and metric.
 
     The best value per metric carries ``*``; ``~`` marks values not significantly different
-    from the best (paired Wilcoxon, Holm-adjusted).
+    from the best (:func:`legend`).
     """
     means = res["summary"]["means"]
     combos = [k for k in _ok_combos(res) if means.get(k)]
@@ -277,8 +333,9 @@ def terminal_table(res) -> str:
         lines.append(f"FAILED {k}: {e}")
     for k, seq, metric, e in failed_metrics(res):
         lines.append(f"FAILED metric {metric} on {k} {seq}: {e}")
-    lines.append("* best   ~ not significantly different from the best "
-                 f"(paired Wilcoxon, Holm, alpha={res['summary']['alpha']})")
+    lines.append("* best   ~ not significantly different from the best (paired Wilcoxon "
+                 f"against the best, Holm over the k-1 tests, alpha={_alpha(res)})")
+    lines += statistics_notes(res)
     return "\n".join(lines)
 
 
@@ -307,8 +364,29 @@ def _ci_cell(v):
     return f"{fmt(v['mean'])} [{fmt(v['ci_low'])}, {fmt(v['ci_high'])}]"
 
 
+VS_BEST_HEAD = ["metric", "best", "other", "n", "non-zero", "median best - other", "p",
+                "p (Holm)", "significant", "can reach alpha"]
+PAIRS_HEAD = ["metric", "a", "b", "n", "non-zero", "median a - b", "p",
+              "p (Holm, all pairs)", "significant"]
+FAILED_METRICS_HEAD = ["combination", "sequence", "metric", "error"]
+VS_BEST_TEXT = ("Each combination against the best one, per metric: two-sided paired Wilcoxon "
+                "signed-rank test over the test sequences (n pairs; zero differences are "
+                "dropped, so the test uses the non-zero ones), Holm-adjusted over the k - 1 "
+                "tests of the metric. These give the marks of the summary. \"can reach "
+                "alpha\": whether that many non-zero differences could give a significant "
+                "result at all.")
+PAIRS_TEXT = ("Supplementary: every two combinations, Holm-adjusted over all pairs of a metric "
+              "(a stricter correction than the tests against the best, which alone give the "
+              "marks). A metric in each feature space's own units is paired only within a "
+              "feature space.")
+
+
+def _yes(v) -> str:
+    return "yes" if v else "no"
+
+
 def _sections(res):
-    """The report's text content, as (title, markdown-ish blocks) for both renderers."""
+    """The report's text content, as plain strings and tables for both renderers."""
     means = res["summary"]["means"]
     combos = [k for k in _ok_combos(res) if means.get(k)]
     corpus = res["corpus"]
@@ -323,38 +401,43 @@ def _sections(res):
     ]
     if res.get("allow_own"):
         intro.append("**Sanity run: each test sequence's own frames were allowed as candidates.**")
-    header, rows = summary_rows(res)
     ci_header = ["combination"] + _scored_metrics(res, combos)
     ci_rows = [[k] + [_ci_cell(means[k].get(m)) for m in ci_header[1:]] for k in combos]
-    tests = []
-    for m, ts in res["summary"]["tests"].items():
-        for t in ts:
-            tests.append([m, t["a"], t["b"], t["n"], fmt(t["median_diff"]), fmt(t["p"]),
-                          fmt(t["p_holm"]), "yes" if t["significant"] else "no"])
+    vs_best = []
+    for m, vb in (res["summary"].get("vs_best") or {}).items():
+        for t in vb["tests"]:
+            vs_best.append([m, t["a"], t["b"], t["n"], t.get("n_nonzero", "n/a"),
+                            fmt(t["median_diff"]), fmt(t["p"]), fmt(t["p_holm"]),
+                            _yes(t["significant"]), _yes(t.get("attainable", True))])
+    pairs = [[m, t["a"], t["b"], t["n"], t.get("n_nonzero", "n/a"), fmt(t["median_diff"]),
+              fmt(t["p"]), fmt(t["p_holm"]), _yes(t["significant"])]
+             for m, ts in res["summary"]["tests"].items() for t in ts]
     failed = [[k, c["error"]] for k, c in res["combinations"].items() if c["status"] != "ok"]
-    return intro, (header, rows), (ci_header, ci_rows), tests, failed
-
-
-FAILED_METRICS_HEAD = ["combination", "sequence", "metric", "error"]
+    return {"intro": intro, "summary": summary_rows(res), "notes": statistics_notes(res),
+            "ci": (ci_header, ci_rows), "vs_best": vs_best, "pairs": pairs, "failed": failed}
 
 
 def render_markdown(res, fig_names: dict) -> str:
-    intro, (h, rows), (ch, crows), tests, failed = _sections(res)
-    md = ["# Comparison report", ""] + [f"- {x}" for x in intro] + [""]
-    md += ["## Summary", "", "`*` best, `~` not significantly different from the best "
-           f"(paired Wilcoxon signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
-           "Informational metrics (the Metrics table below) have no best value.", "",
-           md_table(h, rows), ""]
-    md += ["## Means with bootstrap 95% confidence intervals", "", md_table(ch, crows), ""]
+    sec = _sections(res)
+    md = ["# Comparison report", ""] + [f"- {x}" for x in sec["intro"]] + [""]
+    md += ["## Summary", "", legend(res).replace("* best", "`*` best").replace(
+        "; ~ not", "; `~` not"), ""] + [f"{x}" for x in sec["notes"]] + [""]
+    md += [md_table(*sec["summary"]), ""]
+    md += ["## Means with BCa bootstrap 95% confidence intervals", "",
+           "Resampling the test sequences (one value per sequence).", "",
+           md_table(*sec["ci"]), ""]
     md += ["## Metrics", "", md_table(*metric_rows(res)), ""]
     for name, (fname, caption) in fig_names.items():
         md += [f"## {caption.split(':')[0].split(',')[0]}", "", f"![{caption}](figures/{fname})",
                "", caption, ""]
-    if tests:
-        md += ["## Paired tests", "", md_table(["metric", "a", "b", "n", "median a-b", "p",
-                                                  "p (Holm)", "significant"], tests), ""]
-    if failed:
-        md += ["## Failed combinations", "", md_table(["combination", "error"], failed), ""]
+    if sec["vs_best"]:
+        md += ["## Tests against the best", "", VS_BEST_TEXT, "",
+               md_table(VS_BEST_HEAD, sec["vs_best"]), ""]
+    if sec["pairs"]:
+        md += ["## All pairs (supplementary)", "", PAIRS_TEXT, "",
+               md_table(PAIRS_HEAD, sec["pairs"]), ""]
+    if sec["failed"]:
+        md += ["## Failed combinations", "", md_table(["combination", "error"], sec["failed"]), ""]
     if failed_metrics(res):
         md += ["## Failed metrics", "", md_table(FAILED_METRICS_HEAD, failed_metrics(res)), ""]
     md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
@@ -364,7 +447,7 @@ def render_markdown(res, fig_names: dict) -> str:
 
 
 def render_html(res, figs: dict) -> str:
-    intro, (h, rows), (ch, crows), tests, failed = _sections(res)
+    sec = _sections(res)
     e = html.escape
 
     def md_inline(s):
@@ -374,23 +457,29 @@ def render_html(res, figs: dict) -> str:
         parts = s.split("**")
         return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
 
-    body = ["<h1>Comparison report</h1>", "<ul>" + "".join(f"<li>{md_inline(x)}</li>" for x in intro)
-            + "</ul>", "<h2>Summary</h2>",
-            "<p>&#9733; best; &asymp; not significantly different from the best (paired Wilcoxon "
-            f"signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
-            "Informational metrics (the Metrics table below) have no best value.</p>",
-            html_table(h, rows, "summary"),
-            "<h2>Means with bootstrap 95% confidence intervals</h2>", html_table(ch, crows),
-            "<h2>Metrics</h2>", html_table(*metric_rows(res))]
+    marks = e(legend(res)).replace("* best", "&#9733; best", 1).replace(
+        "; ~ not", "; &asymp; not", 1)
+    body = ["<h1>Comparison report</h1>",
+            "<ul>" + "".join(f"<li>{md_inline(x)}</li>" for x in sec["intro"]) + "</ul>",
+            "<h2>Summary</h2>", f"<p>{marks}</p>"]
+    body += [f'<p class="note">{e(x)}</p>' for x in sec["notes"]]
+    body += [html_table(*sec["summary"], "summary"),
+             "<h2>Means with BCa bootstrap 95% confidence intervals</h2>",
+             '<p class="note">Resampling the test sequences (one value per sequence).</p>',
+             html_table(*sec["ci"]), "<h2>Metrics</h2>", html_table(*metric_rows(res))]
     for name, (png, caption) in figs.items():
         b64 = base64.b64encode(png).decode("ascii")
         body += [f'<figure><img alt="{e(name)}" src="data:image/png;base64,{b64}">'
                  f"<figcaption>{e(caption)}</figcaption></figure>"]
-    if tests:
-        body += ["<h2>Paired tests</h2>", html_table(["metric", "a", "b", "n", "median a-b", "p",
-                                                 "p (Holm)", "significant"], tests)]
-    if failed:
-        body += ["<h2>Failed combinations</h2>", html_table(["combination", "error"], failed)]
+    if sec["vs_best"]:
+        body += ["<h2>Tests against the best</h2>", f'<p class="note">{e(VS_BEST_TEXT)}</p>',
+                 html_table(VS_BEST_HEAD, sec["vs_best"])]
+    if sec["pairs"]:
+        body += ["<h2>All pairs (supplementary)</h2>", f'<p class="note">{e(PAIRS_TEXT)}</p>',
+                 html_table(PAIRS_HEAD, sec["pairs"])]
+    if sec["failed"]:
+        body += ["<h2>Failed combinations</h2>",
+                 html_table(["combination", "error"], sec["failed"])]
     if failed_metrics(res):
         body += ["<h2>Failed metrics</h2>", html_table(FAILED_METRICS_HEAD, failed_metrics(res))]
     repro = json.dumps({"config": res["config"], "environment": res["environment"],

@@ -10,7 +10,7 @@ Definitions, for a candidate ``u2`` at target frame ``i`` following ``u1`` at fr
 * ``TC = sum_t v_t M(T_{i+t}, P_t) / sum_t v_t``, ``v_t = exp(-beta1 |t|)``, ``t = -n..n``,
   where ``T_{i+t}`` is the target label ``t`` frames away (silence outside the utterance)
   and ``P_t`` the label of the sample ``t`` frames away in the candidate's own recording
-  (silence outside it);
+  (silence outside it and at frames it lacks);
 * ``g(u1, u2)``, with ``m = fn(u2) - fn(u1)`` when both come from the same sequence:
   ``0`` for ``m = 1`` (natural continuation; also ``m = -1`` when ``backward_natural``),
   ``w_1`` for ``m = 0`` (image repeat) and for ``m = -1`` otherwise, ``w_|m|`` for
@@ -203,7 +203,7 @@ def silence_index(inventory) -> int:
 
 
 def sample_context(os, fn, phone, n: int, silence: int) -> np.ndarray:
-    """Phonetic context of every sample in its own recording.
+    """Phonetic context of every sample in its own recording, by frame number.
 
     Parameters
     ----------
@@ -211,29 +211,36 @@ def sample_context(os, fn, phone, n: int, silence: int) -> np.ndarray:
     n : int
         Context half-width.
     silence : int
-        Label used for context positions outside the sample's recording.
+        Label used for context positions the recording does not have.
 
     Returns
     -------
     ndarray of shape (n_samples, 2n+1), int
-        ``ctx[s, n + t]`` is the label of the sample ``t`` places after ``s`` in the frame
-        order of ``s``'s sequence (``silence`` beyond its ends).
+        ``ctx[s, n + t]`` is the label of the sample of sequence ``os[s]`` whose frame
+        number is ``fn[s] + t``, and ``silence`` where there is none: beyond the
+        recording's ends and at frames it lacks (ingest leaves out frames without a face),
+        so a dropped frame never shifts the context of its neighbours.
     """
-    os = np.asarray(os)
+    os = np.asarray(os, dtype=np.int64)
+    fn = np.asarray(fn, dtype=np.int64)
     phone = np.asarray(phone)
     N = len(os)
-    order = np.lexsort((np.asarray(fn), os))
     ctx = np.full((N, 2 * n + 1), silence, dtype=np.int32)
-    sorted_os = os[order]
+    if not N:
+        return ctx
+    # one integer key per (sequence, frame), wide enough that fn + t never reaches the next
+    # sequence's keys; looked up by binary search in the sorted keys
+    lo = int(fn.min()) - n
+    stride = int(fn.max()) + n - lo + 1
+    key = (os - int(os.min())) * stride + (fn - lo)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
     sorted_ph = phone[order]
-    pos = np.arange(N)
     for t in range(-n, n + 1):
-        nb = pos + t
-        ok = (nb >= 0) & (nb < N)
-        ok[ok] &= sorted_os[nb[ok]] == sorted_os[ok]
-        col = np.full(N, silence, dtype=np.int32)
-        col[ok] = sorted_ph[nb[ok]]
-        ctx[order, n + t] = col
+        want = key + t
+        pos = np.minimum(np.searchsorted(sorted_key, want), N - 1)
+        ok = sorted_key[pos] == want
+        ctx[ok, n + t] = sorted_ph[pos[ok]]
     return ctx
 
 

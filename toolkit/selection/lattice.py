@@ -39,6 +39,18 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _on_candidates(features, sets) -> np.ndarray:
+    # centred on the candidates' mean, every other row (held out, or of a phone no target
+    # has) set to that mean: the all-pairs vectors of the candidates, float rounding
+    # included, then depend on the candidates alone (no other row is ever read)
+    q = np.asarray(features, dtype=np.float64)
+    cand = np.unique(np.concatenate(sets)) if len(sets) else np.zeros(0, np.int64)
+    out = np.zeros_like(q)
+    if len(cand):
+        out[cand] = q[cand] - q[cand].mean(axis=0)
+    return out
+
+
 class Lattice:
     """Candidates, target costs and concatenation costs of one utterance.
 
@@ -60,7 +72,9 @@ class Lattice:
     os, fn, phone : ndarray of shape (n_samples,), int
         The database's per-sample arrays (all samples, held-out ones included).
     features : ndarray of shape (n_samples, d)
-        Feature vectors as given (exact path costs are computed from these in float64).
+        Feature vectors as given (exact path costs are computed from these in float64;
+        the all-pairs computations use them centred on the candidates, so held-out
+        samples never change a candidate's numbers).
     dtype : numpy dtype
         Precision of the all-pairs computations (float32 by default).
     """
@@ -79,7 +93,8 @@ class Lattice:
         self._sets = [_frozen(s) for s in sets]
         self._tcs = [_frozen(t) for t in tcs]
         self._wtcs = [None] * len(tcs)
-        self._vectors = minplus.pair_vectors(features, params.alpha_c, self.dtype)
+        self._vectors = minplus.pair_vectors(_on_candidates(features, self._sets),
+                                             params.alpha_c, self.dtype)
         deltas, g_col = _costs.g_offsets(params)
         self._neighbours = NeighbourTables(os, fn, self._sets, self._set_of_step,
                                            self._vectors.Q, deltas, g_col, params.alpha_c)
