@@ -13,6 +13,8 @@ from toolkit.errors import ConfigError, PluginError
 from toolkit.evaluation.compare import run_compare
 from toolkit.evaluation.protocol import split_sequences
 from toolkit.evaluation.results import load_results, write_results
+from toolkit.registry import get_feature_extractor
+from toolkit.report.compare import summary_rows
 
 
 def small_cfg(db_path, **extra):
@@ -144,3 +146,36 @@ def test_unknown_plugin_and_config_key_list_the_valid_ones(tmp_path, small_corpu
     bad.write_text("[split]\nfraction = 0.1\n")
     with pytest.raises(ConfigError, match="unknown key 'split.fraction'; valid keys in split"):
         load_config(bad)
+
+
+class PCATwin(get_feature_extractor("pca")):
+    """The PCA plugin under a second name: a feature space identical to ``pca``."""
+
+    name = "pcatwin"
+
+
+def test_two_identical_feature_spaces_are_not_different_on_any_metric(small_corpus_path):
+    from toolkit import FEATURES_GROUP, registry
+
+    registry.register_entry_point(FEATURES_GROUP, "pcatwin", "tests.test_harness:PCATwin")
+    try:
+        cfg = small_cfg(small_corpus_path, features={"names": ["pca", "pcatwin"]},
+                        selectors={"names": ["greedy"]}, split={"test_fraction": 0.5})
+        res = run_compare(cfg, log=lambda *a: None)
+    finally:
+        registry.unregister_entry_point(FEATURES_GROUP, "pcatwin")
+        registry.clear_cache()
+    summ = res["summary"]
+    assert summ["common"]["n"] >= 6
+    tested = [m for m, meta in res["metrics"].items()
+              if meta["direction"] and "timing" not in meta["needs"]]
+    assert tested and set(summ["vs_best"]) == set(tested)
+    for m in tested:
+        vb = summ["vs_best"][m]
+        assert vb["attainable"]
+        (t,) = vb["tests"]
+        assert t["n_nonzero"] == 0 and not t["significant"]
+    header, rows = summary_rows(res)
+    for i, m in enumerate(header[1:], start=1):
+        if m in tested:
+            assert sorted(r[i][-1] for r in rows) == ["*", "~"]

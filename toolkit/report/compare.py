@@ -175,16 +175,20 @@ def figures(res) -> dict:
         ph = ill["phones"]
         change = [0] + [i for i in range(1, len(ph)) if ph[i] != ph[i - 1]]
         at = list(rec_fn) + [rec_fn[-1] + 1]
+        spoken = 0
         for a, b in zip(change, change[1:] + [len(ph)]):
             ax.axvline(at[a] / fps, color="#dddddd", lw=0.6, zorder=0)
             if ph[a] not in ("SIL", "SP"):
-                ax.text((at[a] + at[b]) / 2 / fps, 1.01, ph[a], ha="center", va="bottom",
-                        fontsize=7, transform=ax.get_xaxis_transform())
+                # two rows of labels, alternating, so that short phones do not overlap
+                ax.text((at[a] + at[b]) / 2 / fps, 1.01 + 0.05 * (spoken % 2), ph[a],
+                        ha="center", va="bottom", fontsize=7,
+                        transform=ax.get_xaxis_transform())
+                spoken += 1
         ax.set_xlabel("time (s)")
         ax.set_ylabel("mouth height (px)")
         ax.set_title(f"Mouth height of test sequence {ill['sequence']}: \"{ill['text']}\"",
-                     fontsize=10, pad=16)
-        ax.legend(fontsize=8, ncol=4, loc="lower right")
+                     fontsize=10, pad=26)
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
         figs["trajectory"] = (fig_png(fig), "Recorded versus synthesised mouth height of one "
                               "test sequence, with its phones.")
 
@@ -269,9 +273,11 @@ def figures(res) -> dict:
         axes[0].set_ylabel("fit time (s)")
         axes[0].set_title("Feature-space fit (first fit; cached after)", fontsize=10)
         ks = [k for k in combos if "rtf" in means[k]]
-        axes[1].bar(ks, [means[k]["rtf"]["mean"] or 0 for k in ks],
-                    color=[fcol[res["combinations"][k]["features"]] for k in ks])
-        axes[1].set_yscale("log")
+        rtf = [means[k]["rtf"]["mean"] or 0 for k in ks]
+        axes[1].bar(ks, rtf, color=[fcol[res["combinations"][k]["features"]] for k in ks])
+        positive = [v for v in rtf if v > 0]
+        if positive and max(positive) > 20 * min(positive):
+            axes[1].set_yscale("log")  # only over a wide range: log bars hide ratios
         axes[1].set_ylabel("real-time factor")
         axes[1].set_title("Selection speed: seconds of speech per second", fontsize=10)
         axes[1].tick_params(axis="x", rotation=30, labelsize=8)
@@ -356,6 +362,27 @@ def metric_rows(res):
     return header, rows
 
 
+def better_row(res, metrics) -> list:
+    """The row under a table's header that says which way each metric is better."""
+    arrow = {1: "higher", -1: "lower"}
+    return ["(better)"] + [arrow.get(res["metrics"].get(m, {}).get("direction", 0), "-")
+                           for m in metrics]
+
+
+def ci_rows(res):
+    """(header, rows) of the interval table: one row per metric, one column per combination,
+    with the number of sequences the statistics of that metric are over."""
+    means = res["summary"]["means"]
+    combos = [k for k in _ok_combos(res) if means.get(k)]
+    header = ["metric", "n"] + combos
+    rows = []
+    for m in _scored_metrics(res, combos):
+        ns = {means[k][m]["n"] for k in combos if m in means[k]}
+        rows.append([m, ", ".join(str(n) for n in sorted(ns))]
+                    + [_ci_cell(means[k].get(m)) for k in combos])
+    return header, rows
+
+
 def _ci_cell(v):
     if v is None:
         return "n/a"
@@ -387,8 +414,6 @@ def _yes(v) -> str:
 
 def _sections(res):
     """The report's text content, as plain strings and tables for both renderers."""
-    means = res["summary"]["means"]
-    combos = [k for k in _ok_combos(res) if means.get(k)]
     corpus = res["corpus"]
     synthetic = "SYNTHETIC (built-in procedural speaker)" if corpus["synthetic"] else "recorded"
     intro = [
@@ -401,8 +426,6 @@ def _sections(res):
     ]
     if res.get("allow_own"):
         intro.append("**Sanity run: each test sequence's own frames were allowed as candidates.**")
-    ci_header = ["combination"] + _scored_metrics(res, combos)
-    ci_rows = [[k] + [_ci_cell(means[k].get(m)) for m in ci_header[1:]] for k in combos]
     vs_best = []
     for m, vb in (res["summary"].get("vs_best") or {}).items():
         for t in vb["tests"]:
@@ -413,8 +436,10 @@ def _sections(res):
               fmt(t["p"]), fmt(t["p_holm"]), _yes(t["significant"])]
              for m, ts in res["summary"]["tests"].items() for t in ts]
     failed = [[k, c["error"]] for k, c in res["combinations"].items() if c["status"] != "ok"]
-    return {"intro": intro, "summary": summary_rows(res), "notes": statistics_notes(res),
-            "ci": (ci_header, ci_rows), "vs_best": vs_best, "pairs": pairs, "failed": failed}
+    header, rows = summary_rows(res)
+    return {"intro": intro, "summary": (header, [better_row(res, header[1:])] + rows),
+            "notes": statistics_notes(res), "ci": ci_rows(res), "vs_best": vs_best,
+            "pairs": pairs, "failed": failed}
 
 
 def render_markdown(res, fig_names: dict) -> str:
@@ -476,7 +501,8 @@ def render_html(res, figs: dict) -> str:
                  html_table(VS_BEST_HEAD, sec["vs_best"])]
     if sec["pairs"]:
         body += ["<h2>All pairs (supplementary)</h2>", f'<p class="note">{e(PAIRS_TEXT)}</p>',
-                 html_table(PAIRS_HEAD, sec["pairs"])]
+                 f"<details><summary>{len(sec['pairs'])} paired tests</summary>"
+                 + html_table(PAIRS_HEAD, sec["pairs"]) + "</details>"]
     if sec["failed"]:
         body += ["<h2>Failed combinations</h2>",
                  html_table(["combination", "error"], sec["failed"])]
