@@ -415,7 +415,7 @@ def _yes(v) -> str:
 def _sections(res):
     """The report's text content, as plain strings and tables for both renderers."""
     corpus = res["corpus"]
-    synthetic = "SYNTHETIC (built-in procedural speaker)" if corpus["synthetic"] else "recorded"
+    synthetic = "SYNTHETIC: the built-in procedural speaker" if corpus["synthetic"] else "recorded"
     intro = [
         f"Corpus: `{corpus['path']}` ({synthetic}), {corpus['samples']} samples, "
         f"{corpus['sequences']} sequences at {corpus['fps']:g} fps, content hash "
