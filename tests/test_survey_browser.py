@@ -2,65 +2,24 @@
 
 Two raters complete a short turing survey through the page; their answers land in SQLite,
 a reload resumes where the rater was, and export and analysis read the answers back. The
-screenshots are kept as test artefacts (in ``$TOOLKIT_TEST_ARTEFACTS`` when set, else in
-pytest's temporary folder). Set ``TOOLKIT_SKIP_BROWSER_TESTS=1`` to skip these tests on a
-machine without Chromium; without that, a missing browser is a failure that says how to
-install it.
+screenshots are kept as test artefacts. The browser, its switches and the artefact folder
+are :mod:`tests.browser`'s (``TOOLKIT_SKIP_BROWSER_TESTS=1`` skips these tests).
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import os
-import shutil
 import threading
-from pathlib import Path
 
 import pytest
 
+from tests import browser as chromium
+from tests.browser import artefacts, browser, watch_errors  # noqa: F401 - fixtures
 from tests.test_survey import compare_results, make_folder  # noqa: F401 - fixtures
 from toolkit.cli import main
 from toolkit.survey import SurveyServer
 from toolkit.survey.design import RECORDED
-
-CHROMIUM = os.environ.get("TOOLKIT_CHROMIUM", "/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run"]
-
-
-def _browser_or_fail():
-    if os.environ.get("TOOLKIT_SKIP_BROWSER_TESTS") == "1":
-        pytest.skip("TOOLKIT_SKIP_BROWSER_TESTS=1: the browser tests are switched off")
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        pytest.fail("the browser tests need Playwright's Python package: pip install -e "
-                    "'.[test]' (or set TOOLKIT_SKIP_BROWSER_TESTS=1 to skip them)")
-    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
-        pytest.fail(f"no Chromium at {CHROMIUM}: install Debian's package with `apt-get update "
-                    "&& apt-get install -y chromium` (or point TOOLKIT_CHROMIUM at one, or set "
-                    "TOOLKIT_SKIP_BROWSER_TESTS=1 to skip the browser tests)")
-
-
-@pytest.fixture
-def artefacts(tmp_path):
-    d = Path(os.environ.get("TOOLKIT_TEST_ARTEFACTS") or tmp_path / "artefacts")
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
-@pytest.fixture
-def browser(tmp_path):
-    _browser_or_fail()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            str(tmp_path / "chromium-profile"), executable_path=CHROMIUM, headless=True,
-            args=FLAGS, viewport={"width": 900, "height": 820})
-        yield ctx
-        ctx.close()
 
 
 @pytest.fixture
@@ -77,13 +36,6 @@ def serving():
     for s in servers:
         s.shutdown()
         s.server_close()
-
-
-def watch_errors(page):
-    errors = []
-    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    return errors
 
 
 def answer_one(page, store, rater, value_of, screenshot=None):
@@ -207,9 +159,9 @@ def test_ab_page_shows_two_labelled_clips_and_waits_for_both(tmp_path, compare_r
 
 def test_a_missing_browser_fails_saying_how_to_install_it(monkeypatch):
     monkeypatch.delenv("TOOLKIT_SKIP_BROWSER_TESTS", raising=False)
-    monkeypatch.setitem(globals(), "CHROMIUM", "/nonexistent/chromium")
+    monkeypatch.setattr(chromium, "CHROMIUM", "/nonexistent/chromium")
     with pytest.raises(pytest.fail.Exception, match="apt-get install -y chromium"):
-        _browser_or_fail()
+        chromium.browser_or_fail()
     monkeypatch.setenv("TOOLKIT_SKIP_BROWSER_TESTS", "1")
     with pytest.raises(pytest.skip.Exception):
-        _browser_or_fail()
+        chromium.browser_or_fail()

@@ -74,6 +74,19 @@ DEFAULTS: dict = {
         "seed": 0,
         "jobs": 1,
     },
+    # the videos of the compare and train reports
+    "report": {
+        # test sequences shown as videos, spread over the ranking by video_metric of the
+        # best combination: 3 = the best, the median and the worst (0: no videos)
+        "videos": 3,
+        # the lip-sync metric that ranks them (a metric of the results; the train report
+        # ranks by the training objective instead)
+        "video_metric": "height_rmse",
+        # longest video, seconds (from the start of the sentence)
+        "video_seconds": 4.0,
+        # longer side of each tile, pixels
+        "tile_size": 256,
+    },
     # `toolkit train`: the weight search of SYSTEM.md section 4
     "train": {
         # lip-sync objective: "geometry" (mean of mouth height and width RMSE, pixels) or

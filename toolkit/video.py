@@ -2,19 +2,21 @@
 
 Reading (:func:`read_video_info`, :func:`iter_frames`, :func:`read_mp4`) takes any container
 and codec FFmpeg knows; an unreadable file is a one-line :class:`VideoError` naming it.
-Writing (:func:`write_mp4`) makes an MP4 of rendered frames with their speech (H.264 + AAC,
-in sync), atomically.
+Writing makes a video of rendered frames with their speech, in sync, atomically:
+:func:`write_mp4` (H.264 + AAC, what players and editors expect) and :func:`write_webm`
+(VP9 + Opus, what every browser plays; the reports embed it), through one encoding loop.
 
-PyAV ships FFmpeg's libraries, so no system FFmpeg is needed. The video is H.264 (the
+PyAV ships FFmpeg's libraries, so no system FFmpeg is needed. The MP4 video is H.264 (the
 ``libx264`` encoder when PyAV's FFmpeg has it, else FFmpeg's other H.264 encoders, else
-MPEG-4 part 2; :func:`video_codec` says which), ``yuv420p`` so that every player shows it,
-with frame ``i`` at time ``i / fps``. Frames with an odd width or height are padded by one
-replicated row or column, which 4:2:0 chroma needs.
+MPEG-4 part 2; :func:`video_codec` says which); the WebM video is VP9 (libvpx). Both are
+``yuv420p`` so that every player shows them, with frame ``i`` at time ``i / fps``. Frames
+with an odd width or height are padded by one replicated row or column, which 4:2:0 chroma
+needs.
 
-The audio is AAC at 48 kHz (speech is resampled to it: AAC's encoder delay is 1024 samples,
-21 ms at 48 kHz, less than a video frame; at espeak-ng's 22.05 kHz it would be 46 ms),
-starting at time 0 with the first video frame. The file is written to a temporary file and
-renamed into place.
+The audio is resampled to 48 kHz and starts at time 0 with the first video frame: AAC
+(encoder delay 1024 samples, 21 ms at 48 kHz, less than a video frame; at espeak-ng's
+22.05 kHz it would be 46 ms) or Opus (which runs at 48 kHz; its pre-skip is in the file).
+The file is written to a temporary file and renamed into place.
 """
 
 from __future__ import annotations
@@ -177,8 +179,9 @@ def _even(frame: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(frame)
 
 
-def _audio_frames(audio, sample_rate):
-    """Speech as float mono, resampled to :data:`AUDIO_RATE`, as PyAV audio frames."""
+def _audio_frames(audio, sample_rate, fmt: str = "fltp", frame_size: int = 1024):
+    """Speech as float mono, resampled to :data:`AUDIO_RATE`, as PyAV audio frames of
+    ``frame_size`` samples in sample format ``fmt`` (what the audio encoder takes)."""
     import av
 
     a = np.asarray(audio)
@@ -191,15 +194,80 @@ def _audio_frames(audio, sample_rate):
     frame.sample_rate = int(sample_rate)
     frame.pts = 0
     frame.time_base = Fraction(1, int(sample_rate))
-    resampler = av.AudioResampler(format="fltp", layout="mono", rate=AUDIO_RATE,
-                                  frame_size=1024)
+    resampler = av.AudioResampler(format=fmt, layout="mono", rate=AUDIO_RATE,
+                                  frame_size=frame_size)
     out = list(resampler.resample(frame)) + list(resampler.resample(None))
     return out
 
 
+def _write(path, frames, fps, audio, sample_rate, *, fmt: str, crf: int, progress) -> dict:
+    """Encode ``frames`` (and mono speech) into a ``fmt`` container, atomically.
+
+    The one encoding loop of both writers: frames are checked, padded to even sizes and
+    time-stamped ``i / fps``; the speech starts at time 0 with the first frame.
+    """
+    import av
+
+    spec = FORMATS[fmt]
+    rate = _fps_fraction(fps)
+    if audio is not None and not sample_rate:
+        raise VideoError("audio given without its sample_rate")
+    codec = spec["video"]()
+    n = 0
+    info = {"fps": float(fps), "video_codec": codec, "audio_codec": None,
+            "audio_duration": None, "format": fmt}
+    with atomic_path(path, suffix=f".{fmt}.tmp") as tmp:
+        with av.open(str(tmp), mode="w", format=spec["container"]) as container:
+            vs = container.add_stream(codec, rate=rate)
+            vs.pix_fmt = "yuv420p"
+            vs.options = spec["options"](codec, crf)
+            vs.codec_context.time_base = 1 / rate
+            astream = None
+            if audio is not None:
+                astream = container.add_stream(spec["audio"], rate=AUDIO_RATE)
+                astream.layout = "mono"
+                info["audio_codec"] = spec["audio"]
+                info["audio_duration"] = len(audio) / float(sample_rate)
+            for frame in frames:
+                frame = np.asarray(frame)
+                if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+                    raise VideoError(f"video frames must be uint8 (H, W, 3), got "
+                                     f"{frame.dtype} {frame.shape}")
+                frame = _even(frame)
+                if n == 0:
+                    vs.height, vs.width = frame.shape[:2]
+                    info["height"], info["width"] = frame.shape[:2]
+                vf = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                vf.pts = n
+                vf.time_base = 1 / rate
+                for packet in vs.encode(vf):
+                    container.mux(packet)
+                n += 1
+                if progress is not None:
+                    progress(n)
+            if n == 0:
+                raise VideoError(f"no video frames to write to {path}")
+            for packet in vs.encode(None):
+                container.mux(packet)
+            if astream is not None:
+                pts = 0
+                for af in _audio_frames(audio, sample_rate, spec["audio_format"],
+                                        spec["audio_frame"]):
+                    af.pts = pts
+                    af.time_base = Fraction(1, AUDIO_RATE)
+                    pts += af.samples
+                    for packet in astream.encode(af):
+                        container.mux(packet)
+                for packet in astream.encode(None):
+                    container.mux(packet)
+    info["frames"] = n
+    info["duration"] = n / float(rate)
+    return info
+
+
 def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
               progress=None) -> dict:
-    """Write ``frames`` (and optionally mono speech) as an MP4 file, atomically.
+    """Write ``frames`` (and optionally mono speech) as an MP4 file (H.264 + AAC), atomically.
 
     Parameters
     ----------
@@ -219,61 +287,52 @@ def write_mp4(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 18,
     -------
     dict
         ``frames``, ``fps``, ``width``, ``height``, ``video_codec``, ``audio_codec``,
-        ``duration`` (seconds of video), ``audio_duration`` (seconds of input speech).
+        ``duration`` (seconds of video), ``audio_duration`` (seconds of input speech),
+        ``format`` (``"mp4"``).
     """
-    import av
+    return _write(path, frames, fps, audio, sample_rate, fmt="mp4", crf=crf, progress=progress)
 
-    rate = _fps_fraction(fps)
-    if audio is not None and not sample_rate:
-        raise VideoError("audio given without its sample_rate")
-    codec = video_codec()
-    n = 0
-    info = {"fps": float(fps), "video_codec": codec, "audio_codec": None,
-            "audio_duration": None}
-    with atomic_path(path, suffix=".mp4.tmp") as tmp:
-        with av.open(str(tmp), mode="w", format="mp4") as container:
-            vs = container.add_stream(codec, rate=rate)
-            vs.pix_fmt = "yuv420p"
-            if codec == "libx264":
-                vs.options = {"crf": str(crf), "preset": "veryfast"}
-            vs.codec_context.time_base = 1 / rate
-            astream = None
-            if audio is not None:
-                astream = container.add_stream("aac", rate=AUDIO_RATE)
-                astream.layout = "mono"
-                info["audio_codec"] = "aac"
-                info["audio_duration"] = len(audio) / float(sample_rate)
-            for frame in frames:
-                frame = np.asarray(frame)
-                if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-                    raise VideoError(f"video frames must be uint8 (H, W, 3), got "
-                                       f"{frame.dtype} {frame.shape}")
-                frame = _even(frame)
-                if n == 0:
-                    vs.height, vs.width = frame.shape[:2]
-                    info["height"], info["width"] = frame.shape[:2]
-                vf = av.VideoFrame.from_ndarray(frame, format="rgb24")
-                vf.pts = n
-                vf.time_base = 1 / rate
-                for packet in vs.encode(vf):
-                    container.mux(packet)
-                n += 1
-                if progress is not None:
-                    progress(n)
-            if n == 0:
-                raise VideoError(f"no video frames to write to {path}")
-            for packet in vs.encode(None):
-                container.mux(packet)
-            if astream is not None:
-                pts = 0
-                for af in _audio_frames(audio, sample_rate):
-                    af.pts = pts
-                    af.time_base = Fraction(1, AUDIO_RATE)
-                    pts += af.samples
-                    for packet in astream.encode(af):
-                        container.mux(packet)
-                for packet in astream.encode(None):
-                    container.mux(packet)
-    info["frames"] = n
-    info["duration"] = n / float(rate)
-    return info
+
+def write_webm(path, frames, fps, audio=None, sample_rate=None, *, crf: int = 34,
+               progress=None) -> dict:
+    """Write ``frames`` (and optionally mono speech) as a WebM file (VP9 + Opus), atomically.
+
+    VP9 in WebM is an open format that every current browser plays (Chromium, Firefox,
+    Safari), so the reports embed WebM. Parameters and return value as :func:`write_mp4`
+    (``format`` is ``"webm"``); ``crf`` is libvpx-vp9's constant quality (0-63, lower is
+    better), encoded with ``deadline=realtime`` for speed.
+    """
+    return _write(path, frames, fps, audio, sample_rate, fmt="webm", crf=crf,
+                  progress=progress)
+
+
+def write_video(path, frames, fps, audio=None, sample_rate=None, *, progress=None) -> dict:
+    """Write a video in the format its suffix names: ``.mp4`` or ``.webm``."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".mp4":
+        return write_mp4(path, frames, fps, audio, sample_rate, progress=progress)
+    if suffix == ".webm":
+        return write_webm(path, frames, fps, audio, sample_rate, progress=progress)
+    raise VideoError(f"{path}: write a video as .mp4 (H.264 + AAC) or .webm (VP9 + Opus), "
+                     f"not {suffix or 'a file without a suffix'}")
+
+
+def _h264_options(codec, crf):
+    if codec == "libx264":
+        return {"crf": str(crf), "preset": "veryfast"}
+    return {}
+
+
+def _vp9_options(codec, crf):
+    # constant quality (b=0 with a crf), the fastest realtime preset, row threading
+    return {"crf": str(crf), "b": "0", "deadline": "realtime", "cpu-used": "8", "row-mt": "1"}
+
+
+#: What each container is written with: encoder chooser, options, audio encoder, the audio
+#: sample format it takes and its frame size in samples.
+FORMATS = {
+    "mp4": {"container": "mp4", "video": video_codec, "options": _h264_options, "audio": "aac",
+            "audio_format": "fltp", "audio_frame": 1024},
+    "webm": {"container": "webm", "video": lambda: "libvpx-vp9", "options": _vp9_options,
+             "audio": "libopus", "audio_format": "flt", "audio_frame": 960},
+}

@@ -6,7 +6,8 @@
          -> lattice, costs and selection                   toolkit.selection
          -> rendering into the background sequence         toolkit.animate.render
          -> MP4 with the speech muxed in                   toolkit.video
-         -> (optional) a PNG strip of labelled frames
+         -> (optional) a PNG strip of labelled frames, the frames as numbered PNGs, and
+            the selection frame by frame (JSON or TSV)   toolkit.selection.export
 
 Nothing is held out: when animating new text every recorded sequence is a candidate source.
 """
@@ -14,6 +15,7 @@ Nothing is held out: when animating new text every recorded sequence is a candid
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -22,6 +24,8 @@ from toolkit.selection.params import load_params
 
 #: Frames shown in the PNG strip (spread evenly over the utterance).
 STRIP_FRAMES = 12
+#: File name of output frame ``k`` in a ``--frames`` folder.
+FRAME_NAME = "frame_{:06d}.png"
 
 
 def _open_db(db):
@@ -109,10 +113,54 @@ def write_strip(path, frames, labels, indices, db, scale: int | None = None,
     return show
 
 
+def frames_folder(folder, overwrite: bool = False) -> Path:
+    """Check (and create) the folder the frames go to, before any work is done.
+
+    A new or empty folder is used as it is. A folder with files in it is refused unless
+    ``overwrite``: then frames of the same names are replaced, frames numbered beyond the new
+    animation are removed once it is written (so the folder holds exactly its frames), and
+    any other file is left alone.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ToolkitError(f"--frames {folder}: this is a file, not a folder; name a folder")
+    if folder.is_dir() and any(folder.iterdir()) and not overwrite:
+        raise ToolkitError(f"--frames {folder}: the folder is not empty; name a new or empty "
+                           "folder, or pass --overwrite to replace its frames")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def write_frame_png(folder, k: int, frame) -> Path:
+    """Write output frame ``k`` as ``folder/frame_{k:06d}.png``, atomically."""
+    import cv2
+
+    from toolkit.files import write_bytes_atomic
+
+    ok, png = cv2.imencode(".png", cv2.cvtColor(np.asarray(frame), cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover - OpenCV always encodes PNG
+        raise ToolkitError(f"could not encode frame {k} for {folder}")
+    path = Path(folder) / FRAME_NAME.format(k)
+    write_bytes_atomic(path, png.tobytes())
+    return path
+
+
+def _remove_stale_frames(folder, n: int) -> int:
+    """Remove ``frame_NNNNNN.png`` files numbered ``n`` or more; returns how many."""
+    gone = 0
+    for f in Path(folder).glob("frame_*.png"):
+        stem = f.stem[len("frame_"):]
+        if stem.isdigit() and len(stem) == 6 and int(stem) >= n:
+            f.unlink()
+            gone += 1
+    return gone
+
+
 def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "viterbi",
             params=None, strip=None, progress=None, voice: str = "en-us",
             rate: int | None = None, feature_params: dict | None = None,
-            selector_params: dict | None = None) -> dict:
+            selector_params: dict | None = None, export=None, frames=None,
+            overwrite_frames: bool = False) -> dict:
     """Turn ``text`` into an MP4 of the talking head saying it.
 
     Parameters
@@ -131,6 +179,14 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
         Cost parameters, e.g. the TOML file ``toolkit train`` wrote; default: published values.
     strip : str or Path, optional
         Also write a PNG strip of labelled frames here.
+    export : str or Path, optional
+        Also write the selection frame by frame here (``.json`` or ``.tsv``, see
+        :mod:`toolkit.selection.export`).
+    frames : str or Path, optional
+        Also write every rendered frame as ``frame_NNNNNN.png`` into this folder (see
+        :func:`frames_folder` for an existing one).
+    overwrite_frames : bool
+        Let ``frames`` name a folder that already has files in it.
     progress : bool, optional
         Progress bars on or off (default: on a terminal).
     voice, rate : espeak-ng voice and words per minute.
@@ -144,7 +200,8 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
         ``audio_duration``, ``phones`` (TTS labels), ``indices`` (selected sample per frame,
         list), ``frame_phones`` (target label per frame), ``features``, ``selector``,
         ``params``, ``video_codec``, ``seconds`` (time per stage) and
-        ``realtime_factor`` (video seconds per second of selection plus rendering).
+        ``realtime_factor`` (video seconds per second of selection plus rendering),
+        ``export`` and ``frames`` (the paths written, or None), ``stale_frames_removed``.
     """
     from toolkit.animate.render import iter_frames
     from toolkit.animate.tts import synthesize
@@ -154,8 +211,13 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     from toolkit.selection.targets import targets_from_phones
     from toolkit.video import write_mp4
 
+    from toolkit.selection.export import check_export_path, write_selection
+
     seconds = {}
     t0 = time.perf_counter()
+    if export is not None:
+        check_export_path(export)
+    frames_dir = frames_folder(frames, overwrite_frames) if frames is not None else None
     cost = load_params(params)
     sel_cls = get_selector(selector)  # fail early on an unknown name, before any work
     database = _open_db(db)
@@ -189,10 +251,12 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     wanted = set(strip_frame_numbers(len(indices))) if strip is not None else set()
     keep = {}
 
-    def frames():
+    def rendered():
         for k, f in enumerate(iter_frames(database, indices)):
             if k in wanted:
                 keep[k] = f
+            if frames_dir is not None:
+                write_frame_png(frames_dir, k, f)
             yield f
 
     def tick(n):
@@ -200,7 +264,7 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
             bar.update(1)
 
     try:
-        info = write_mp4(out, frames(), database.fps, speech.audio, speech.sample_rate,
+        info = write_mp4(out, rendered(), database.fps, speech.audio, speech.sample_rate,
                          progress=tick)
     finally:
         if bar is not None:
@@ -210,6 +274,10 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     shown = None
     if strip is not None:
         shown = write_strip(strip, keep, targets.labels, indices, database)
+    stale = _remove_stale_frames(frames_dir, len(indices)) if frames_dir is not None else 0
+    if export is not None:
+        write_selection(export, database, path, targets,
+                        source={"text": speech.text, "features": features})
 
     work = seconds["selection"] + seconds["render_and_encode"]
     return {
@@ -222,4 +290,7 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
         "video_codec": info["video_codec"], "database": database.path,
         "synthetic": database.synthetic, "seconds": seconds,
         "realtime_factor": info["duration"] / work if work > 0 else float("inf"),
+        "export": str(export) if export is not None else None,
+        "frames_dir": str(frames_dir) if frames_dir is not None else None,
+        "stale_frames_removed": stale,
     }

@@ -14,13 +14,22 @@ came from and the background.
 
 An utterance longer than the background sequence ping-pongs over it (frames ``0 .. m-1``, then
 ``m-2 .. 1``, then again), so head motion never jumps the way a plain loop would.
+
+Several selections of one sentence (the recording and its syntheses) are shown side by side
+by :func:`iter_tiles` and written by :func:`write_tiles`: every tile is rendered onto the same
+background frames, so the tiles differ only in their mouths, and each is labelled with its
+name and, frame by frame, the phone and source ``sequence:frame`` of the sample it shows.
+The reports and the survey's clips are made with it.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from toolkit.data.pose import pose_matrix
+from toolkit.video import write_video
 
 #: Default width of the soft edge, as a fraction of the ellipse radius.
 FEATHER = 0.35
@@ -240,3 +249,224 @@ def render_frames(db, indices, *, start_frame: int = 0, feather: float = FEATHER
         bg = db.background if db.background is not None else _default_background(db)[0]
         return np.zeros((0,) + bg.shape[1:], np.uint8)
     return np.stack(frames)
+
+
+# ------------------------------------------------------------------------------------------
+# Side-by-side tiles: the recording and its syntheses in one video
+# ------------------------------------------------------------------------------------------
+#: Longer side of a tile in pixels, by default.
+TILE_SIZE = 256
+#: Tiles per row, by default; more tiles wrap onto further rows.
+TILE_COLUMNS = 4
+_GAP = 4  # white pixels between tiles
+#: Blank pixels below the last row of labelled tiles, where a browser's video controls lie,
+#: so that they never hide the captions.
+CONTROLS_MARGIN = 44
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One panel of a side-by-side video.
+
+    Attributes
+    ----------
+    title : str
+        Drawn above the panel (e.g. ``"recording"``, ``"lle/viterbi"``).
+    indices : ndarray of shape (T,), int
+        The mouth sample shown at each output frame.
+    """
+
+    title: str
+    indices: np.ndarray
+
+
+def sequence_audio(db, os_: int):
+    """The sound of recorded sequence ``os_`` as ``(samples, rate)``, or ``(None, None)``.
+
+    A database that keeps its recordings' sound answers ``sequence_audio(os)`` with
+    ``(samples float32 mono, rate)`` or None; a database without that method, or without
+    sound for this sequence, gives ``(None, None)``: the video is silent.
+    """
+    get = getattr(db, "sequence_audio", None)
+    got = get(os_) if callable(get) else None
+    if got is None:
+        return None, None
+    samples, rate = got
+    return np.asarray(samples), int(rate)
+
+
+def _font_scale(size: int) -> tuple:
+    """Title and caption font scales and band heights for tiles of ``size`` pixels."""
+    k = max(size, 96) / 256.0
+    return 0.55 * k, 0.45 * k, int(round(24 * k)), int(round(20 * k))
+
+
+def _fit_text(text: str, scale: float, width: int) -> str:
+    """``text`` cut (with ``..``) so that it fits ``width`` pixels at ``scale``."""
+    import cv2
+
+    def w(s):
+        return cv2.getTextSize(s, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0]
+
+    if w(text) <= width:
+        return text
+    while text and w(text + "..") > width:
+        text = text[:-1]
+    return text + ".."
+
+
+def tile_geometry(db, n_tiles: int, size: int | None = TILE_SIZE,
+                  columns: int = TILE_COLUMNS, labels: bool = True) -> dict:
+    """Where the tiles of :func:`iter_tiles` lie in the output frame.
+
+    Returns
+    -------
+    dict
+        ``width``, ``height`` (of the output frame, even), ``tile_width``, ``tile_height``
+        (the face, scaled so its longer side is ``size``; native with ``size=None``),
+        ``columns``, ``rows``, ``top`` and ``bottom`` (label band heights) and ``origins``
+        (top-left ``(x, y)`` of every tile's face). Labelled tiles leave
+        :data:`CONTROLS_MARGIN` blank pixels at the bottom for a player's controls.
+    """
+    if n_tiles < 1:
+        raise ValueError("no tiles to lay out")
+    if db.background is not None and len(db.background):
+        H, W = db.background.shape[1:3]
+    else:
+        H, W = 2 * db.image_shape[0], 2 * db.image_shape[1]
+    if size is None:
+        th, tw = H, W
+    else:
+        s = float(size) / max(H, W)
+        th, tw = int(round(H * s)), int(round(W * s))
+    # as few rows as ``columns`` allows, then as few columns as those rows need (5 tiles in
+    # rows of at most 4: 3 + 2, not 4 + 1)
+    rows = -(-n_tiles // max(1, int(columns)))
+    cols = -(-n_tiles // rows)
+    if labels:
+        _, _, top, bottom = _font_scale(max(th, tw))
+        gap = _GAP
+    else:
+        top = bottom = gap = 0
+    cell_w, cell_h = tw + gap, top + th + bottom + gap
+    width, height = cols * cell_w + gap, rows * cell_h + gap
+    if labels:
+        height += CONTROLS_MARGIN
+    origins = [(gap + (k % cols) * cell_w, gap + (k // cols) * cell_h + top)
+               for k in range(n_tiles)]
+    return {"width": width + width % 2, "height": height + height % 2, "tile_width": tw,
+            "tile_height": th, "columns": cols, "rows": rows, "top": top, "bottom": bottom,
+            "origins": origins}
+
+
+def iter_tiles(db, tiles, *, size: int | None = TILE_SIZE, columns: int = TILE_COLUMNS,
+               labels: bool = True, start_frame: int = 0, feather: float = FEATHER,
+               match_colour: bool = True, mask=None):
+    """Yield video frames showing several renderings side by side, in step.
+
+    Every tile is its own selection rendered onto the same background frames (as
+    :func:`iter_frames`), so tiles differ only in the mouth, and frame ``t`` of every tile
+    is shown at the same time. With ``labels``, each tile has its title above it and, under
+    it, the phone label and the source ``sequence:frame`` of the sample it shows now.
+
+    Parameters
+    ----------
+    db : Database
+    tiles : list of Tile
+        All of the same length T.
+    size : int or None
+        Longer side of each tile in pixels (None: the background's own size).
+    columns : int
+        Most tiles per row; more wrap onto further rows, balanced (5 tiles: 3 + 2).
+    labels : bool
+        Draw titles and per-frame captions (off for blind clips).
+    start_frame, feather, match_colour, mask
+        As :func:`iter_frames`.
+
+    Yields
+    ------
+    ndarray of shape (height, width, 3), uint8
+        See :func:`tile_geometry` for the layout.
+    """
+    import cv2
+
+    tiles = list(tiles)
+    if not tiles:
+        raise ValueError("no tiles to render")
+    lengths = {len(t.indices) for t in tiles}
+    if len(lengths) != 1:
+        raise ValueError(f"tiles must all have the same number of frames, got "
+                         f"{sorted(len(t.indices) for t in tiles)}")
+    geo = tile_geometry(db, len(tiles), size, columns, labels)
+    tw, th = geo["tile_width"], geo["tile_height"]
+    if mask is None:
+        mask = database_mask(db, feather=feather)
+    streams = [iter_frames(db, t.indices, start_frame=start_frame, feather=feather,
+                           match_colour=match_colour, mask=mask) for t in tiles]
+    if not labels and len(tiles) == 1 and size is None:
+        yield from streams[0]  # one native, unlabelled tile: the rendering itself
+        return
+    title_scale, caption_scale, top, bottom = _font_scale(max(th, tw))
+    canvas = np.full((geo["height"], geo["width"], 3), 255, np.uint8)
+    if labels:
+        for t, (x, y) in zip(tiles, geo["origins"]):
+            cv2.putText(canvas, _fit_text(t.title, title_scale, tw), (x + 2, y - top // 4 - 1),
+                        cv2.FONT_HERSHEY_SIMPLEX, title_scale, (0, 0, 0), 1, cv2.LINE_AA)
+    names = list(db.sequence_names)
+    inventory = db.inventory
+    for k, faces in enumerate(zip(*streams)):
+        frame = canvas.copy()
+        for t, face, (x, y) in zip(tiles, faces, geo["origins"]):
+            if face.shape[:2] != (th, tw):
+                interp = cv2.INTER_AREA if face.shape[0] > th else cv2.INTER_LINEAR
+                face = cv2.resize(face, (tw, th), interpolation=interp)
+            frame[y:y + th, x:x + tw] = face
+            if labels:
+                i = int(t.indices[k])
+                o = int(db.os[i])
+                src = names[o] if o < len(names) else str(o)
+                text = f"{inventory[int(db.phone[i])]}  {src}:{int(db.fn[i])}"
+                cv2.putText(frame, _fit_text(text, caption_scale, tw),
+                            (x + 2, y + th + bottom - bottom // 4 - 1),
+                            cv2.FONT_HERSHEY_SIMPLEX, caption_scale, (60, 60, 60), 1,
+                            cv2.LINE_AA)
+        yield frame
+
+
+def write_tiles(path, db, tiles, *, audio=None, sample_rate=None,
+                size: int | None = TILE_SIZE, columns: int = TILE_COLUMNS,
+                labels: bool = True, progress=None) -> dict:
+    """Render ``tiles`` side by side (:func:`iter_tiles`) into a video file, with sound.
+
+    The format follows the suffix (``.webm``: VP9 + Opus, ``.mp4``: H.264 + AAC; see
+    :func:`toolkit.video.write_video`); the file is written atomically, at ``db.fps``.
+
+    Parameters
+    ----------
+    path : str or Path
+    db : Database
+    tiles : list of Tile
+    audio : ndarray of shape (n_samples,), optional
+        Mono sound starting with the first frame; cut to the video's length here.
+    sample_rate : int, optional
+        Needed with ``audio``.
+    size, columns, labels
+        As :func:`iter_tiles`.
+    progress : callable, optional
+        Called with the number of frames written so far.
+
+    Returns
+    -------
+    dict
+        What :func:`toolkit.video.write_video` returns, plus ``bytes`` (the file's size).
+    """
+    from pathlib import Path
+
+    tiles = list(tiles)
+    if audio is not None and sample_rate:
+        n = len(tiles[0].indices) if tiles else 0
+        audio = np.asarray(audio)[: int(round(n / db.fps * sample_rate))]
+    info = write_video(path, iter_tiles(db, tiles, size=size, columns=columns, labels=labels),
+                       db.fps, audio=audio, sample_rate=sample_rate, progress=progress)
+    info["bytes"] = Path(path).stat().st_size
+    return info

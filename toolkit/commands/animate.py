@@ -22,6 +22,15 @@ def register(sub):
     p.add_argument("--strip", default=None,
                    help="also write a PNG strip of frames labelled with frame number and "
                    "phonetic context")
+    p.add_argument("--export", metavar="FILE", default=None,
+                   help="also write the selection frame by frame (time, phone, viseme, source "
+                   "sequence and frame, mouth size, cost parts) to FILE.json or FILE.tsv")
+    p.add_argument("--frames", metavar="DIR", default=None,
+                   help="also write every rendered frame as DIR/frame_000000.png, ... (a new "
+                   "or empty folder)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="with --frames: use a folder that has files in it, replacing its "
+                   "frames (frames beyond the new animation are removed, other files kept)")
     p.add_argument("--voice", default="en-us", help="espeak-ng voice (default en-us)")
     p.add_argument("--rate", type=int, default=None, help="speaking rate, words per minute")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -35,7 +44,8 @@ def run(args):
 
     s = animate(args.text, args.out, db=args.db, features=args.features,
                 selector=args.selector, params=args.params, strip=args.strip,
-                voice=args.voice, rate=args.rate)
+                voice=args.voice, rate=args.rate, export=args.export, frames=args.frames,
+                overwrite_frames=args.overwrite)
     if args.json:
         s = {k: v for k, v in s.items() if k not in ("indices", "frame_phones")}
         print(json.dumps(s, indent=2))
@@ -50,4 +60,11 @@ def run(args):
           f"({s['realtime_factor']:.1f}x real time)")
     if s["strip"]:
         print(f"wrote {s['strip']} (frames {', '.join(map(str, s['strip_frames']))})")
+    if s["frames_dir"]:
+        stale = (f"; removed {s['stale_frames_removed']} frames left from a longer animation"
+                 if s["stale_frames_removed"] else "")
+        print(f"wrote {s['frames']} frames to {s['frames_dir']}/frame_000000.png .. "
+              f"frame_{s['frames'] - 1:06d}.png{stale}")
+    if s["export"]:
+        print(f"wrote {s['export']} ({s['frames']} frames)")
     return 0

@@ -23,6 +23,9 @@ def register(sub):
     p.add_argument("--seed", type=int, help="seed of the split and the statistics")
     p.add_argument("--allow-own", action="store_true",
                    help="sanity check: let each test sequence's own frames be candidates")
+    p.add_argument("--no-embed", action="store_true",
+                   help="link the report's videos (videos/*.webm beside it) instead of "
+                   "embedding them in report.html")
     p.set_defaults(func=run)
 
 
@@ -51,8 +54,10 @@ def run(args):
 
     from toolkit.config import load_config
     from toolkit.evaluation.compare import run_compare
+    from toolkit.evaluation.protocol import open_database
     from toolkit.evaluation.results import write_results
     from toolkit.report.compare import render_report, terminal_table
+    from toolkit.report.videos import videos_line
     from toolkit.selection.params import costs_table, load_params
 
     ov = overrides_from_args(args)
@@ -60,11 +65,13 @@ def run(args):
         ov["costs"] = costs_table(load_params(args.params))
     cfg = load_config(args.config, ov)
     out = Path(args.out or f"reports/compare-{time.strftime('%Y%m%d-%H%M%S')}")
-    res = run_compare(cfg, allow_own=args.allow_own)
+    db = open_database(cfg)
+    res = run_compare(cfg, db=db, allow_own=args.allow_own)
     write_results(res, out)
-    paths = render_report(res, out)
+    paths = render_report(res, out, db, embed=not args.no_embed)
     print()
     print(terminal_table(res))
     print(f"\nwrote {out / 'results.json'}, {out / 'results.csv'}, {paths['html']}, {paths['md']} "
           f"({res['wall_seconds']:.0f} s)")
+    print(videos_line(paths["videos"], not args.no_embed))
     return 0

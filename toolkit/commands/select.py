@@ -21,6 +21,9 @@ def register(sub):
                    "(0: all)")
     p.add_argument("--allow-own", action="store_true",
                    help="let the sequence supply its own frames (a sanity check only)")
+    p.add_argument("--export", metavar="FILE", default=None,
+                   help="also write the selection frame by frame (time, phone, viseme, source "
+                   "sequence and frame, mouth size, cost parts) to FILE.json or FILE.tsv")
     p.set_defaults(func=run)
 
 
@@ -71,8 +74,12 @@ def run(args):
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
     from toolkit.selection import synthesise
+    from toolkit.selection.export import check_export_path, write_selection
     from toolkit.selection.params import load_params
+    from toolkit.selection.targets import targets_from_alignment
 
+    if args.export:
+        check_export_path(args.export)  # a wrong suffix fails before any work
     params = load_params(args.params)
     if args.max_candidates is not None:
         params = params.replace(max_candidates=args.max_candidates)
@@ -80,10 +87,18 @@ def run(args):
     db = load_database(args.db)
     os_ = db.sequence_id(args.sequence)
     space = fit_feature_space(db, args.features, exclude_os=() if args.allow_own else (os_,))
-    path = synthesise(db, space.features, os_, selector=sel, params=params,
-                      allow_own=args.allow_own)
+    # the sequence's own alignment, one target per recorded frame (as synthesise does)
+    targets = targets_from_alignment(db.alignment(os_), db.fps, db.inventory,
+                                     n_frames=len(db.sequence_indices(os_)))
+    path = synthesise(db, space.features, targets=targets, selector=sel, params=params,
+                      exclude_os=() if args.allow_own else (os_,))
     held = "own frames allowed" if args.allow_own else "held out"
     print(f"{db.sequence_names[os_]} ({held}), features {args.features}, selector "
           f"{args.selector}, {len(db)} samples")
     print(format_path(db, path))
+    if args.export:
+        write_selection(args.export, db, path, targets,
+                        source={"sequence": db.sequence_names[os_], "features": args.features,
+                                "held_out": not args.allow_own})
+        print(f"wrote {args.export} ({len(path)} frames)")
     return 0

@@ -18,6 +18,8 @@ def register(sub):
                    "an interrupted run in the same folder resumes")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config)")
     p.add_argument("--seed", type=int, help="seed of the split, targets and folds")
+    p.add_argument("--no-embed", action="store_true",
+                   help="link the report's videos (videos/*.webm) instead of embedding them")
     p.set_defaults(func=run)
 
 
@@ -26,19 +28,22 @@ def run(args):
 
     from toolkit.commands.compare import overrides_from_args
     from toolkit.config import load_config
+    from toolkit.evaluation.protocol import open_database
     from toolkit.evaluation.results import write_results
     from toolkit.evaluation.train import run_train, trained_toml
     from toolkit.files import write_text_atomic
     from toolkit.report.train import render_train_report
+    from toolkit.report.videos import videos_line
 
     ov = overrides_from_args(args)
     ov.pop("features", None)
     cfg = load_config(args.config, ov)
     out = Path(args.out or f"reports/train-{args.features}-{args.selector}")
-    res = run_train(cfg, args.features, args.selector, out)
+    db = open_database(cfg)
+    res = run_train(cfg, args.features, args.selector, out, db=db)
     write_text_atomic(out / "trained.toml", trained_toml(res))
     write_results(res, out)
-    paths = render_train_report(res, out)
+    paths = render_train_report(res, out, db, embed=not args.no_embed)
     comp = res["test"]["comparison"]["lip"]
     print(f"\nchosen alpha_c/alpha_t = {res['chosen']['ratio']:.4g} "
           f"(default {res['default_params']['alpha_c'] / res['default_params']['alpha_t']:.4g})")
@@ -49,4 +54,5 @@ def run(args):
     print(f"held-out smoothness: trained {sm['trained']['mean']:.4g} vs default "
           f"{sm['default']['mean']:.4g}, p = {sm['p']:.3g}")
     print(f"wrote {out / 'trained.toml'}, {out / 'results.json'}, {paths['html']}, {paths['md']}")
+    print(videos_line(paths["videos"], not args.no_embed))
     return 0

@@ -2,7 +2,11 @@
 ``results.csv``, written atomically and read back with a check of the schema.
 
 Floats are rounded to 6 significant digits and NaN is written as ``null`` (asv's style), so
-results diff well; the reports are rendered from the JSON alone.
+results diff well; the reports are rendered from the JSON alone. A synthesis's selected
+samples are stored by name, as ``[sequence, first frame, frames]`` runs
+(:func:`toolkit.evaluation.compare.selected_runs`); :func:`path_indices` turns them back into
+sample indices of the database, and :func:`recorded_indices` gives the recording to show
+beside them.
 """
 
 from __future__ import annotations
@@ -171,3 +175,48 @@ def load_results(path) -> dict:
         raise ToolkitError(f"{path}: results schema version {res.get('schema_version')}, this "
                            f"toolkit reads {RESULTS_VERSION}")
     return res
+
+
+def path_indices(db, runs, where: str = "results") -> np.ndarray:
+    """Sample indices of a selection stored as ``[sequence name, first frame, frames]`` runs.
+
+    Raises
+    ------
+    ToolkitError
+        When a run is malformed or names a sequence or frame the database lacks.
+    """
+    out = []
+    for run in runs:
+        try:
+            name, first, n = str(run[0]), int(run[1]), int(run[2])
+        except (TypeError, ValueError, IndexError):
+            raise ToolkitError(f"{where}: a selected run must be [sequence, first frame, "
+                               f"frames], got {run!r}") from None
+        if name not in db.sequence_names:
+            raise ToolkitError(f"{where}: selected sequence {name!r} is not in {db.path}; "
+                               "pass the database the comparison ran on with --db")
+        idx = db.sequence_indices(db.sequence_names.index(name))
+        fn = db.fn[idx]
+        want = np.arange(first, first + n)
+        pos = np.searchsorted(fn, want)
+        ok = (pos < len(fn)) & (fn[np.minimum(pos, len(fn) - 1)] == want)
+        if not ok.all():
+            missing = int(want[~ok][0])
+            raise ToolkitError(f"{where}: selected frame {name}:{missing} is not in {db.path}; "
+                               "pass the database the comparison ran on with --db")
+        out.append(idx[pos])
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def recorded_indices(db, os_: int, n_frames: int) -> np.ndarray:
+    """The recorded samples of sequence ``os_`` for frames ``0 .. n_frames-1``.
+
+    A frame the recording lacks (left out at ingest) shows the last recorded frame before it,
+    so a video of the recording keeps the sentence's timing.
+    """
+    idx = db.sequence_indices(os_)
+    if not len(idx):
+        raise ToolkitError(f"sequence {db.sequence_names[os_]!r} has no samples in {db.path}")
+    fn = db.fn[idx]
+    pos = np.searchsorted(fn, np.arange(n_frames), side="right") - 1
+    return idx[np.maximum(pos, 0)]

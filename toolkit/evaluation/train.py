@@ -40,6 +40,7 @@ import numpy as np
 
 from toolkit.config import dumps
 from toolkit.errors import ConfigError
+from toolkit.evaluation.compare import selected_runs
 from toolkit.evaluation.metrics import provided_inputs, select_metrics
 from toolkit.evaluation.protocol import (
     light_database,
@@ -306,6 +307,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
         m = score_path(db, space.features, o, out["indices"], out["seconds"])
         m["lip"] = lip_sync_error(m, lip_name)
         m["smooth"] = smoothness(m)
+        m["selected"] = selected_runs(db, out["indices"])  # for the report's videos
         test[label][db.sequence_names[o]] = m
     comparison = {}
     seqs = sorted(test["trained"])

@@ -1,9 +1,11 @@
-"""Reports rendered from a results file alone: ``report.html`` (self-contained, figures
-embedded) and ``report.md`` (figures beside it in ``figures/``).
+"""Reports rendered from a results file alone: ``report.html`` (self-contained, figures and
+videos embedded) and ``report.md`` (figures beside it in ``figures/``, videos in ``videos/``).
 
 The renderer only lays out what the results file holds: it computes no metric, statistic or
 selection (STYLE.md: results are rendered from JSON, never computed inside the renderer).
 The metrics, their order, labels and directions are the results' own (``results["metrics"]``).
+The videos (:mod:`toolkit.report.videos`) are rendered from the selections the results
+store and the database they were made from; without that database the report says so.
 """
 
 from __future__ import annotations
@@ -16,6 +18,13 @@ from pathlib import Path
 from toolkit.evaluation.results import metric_names
 from toolkit.files import write_bytes_atomic, write_text_atomic
 from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
+from toolkit.report.videos import (
+    Videos,
+    compare_videos,
+    html_section,
+    markdown_section,
+    render_or_note,
+)
 
 #: Built-in metrics the terminal table leaves out when no metrics were chosen explicitly
 #: (each repeats another column, so the table fits a terminal); the reports show them all.
@@ -338,13 +347,15 @@ def _sections(res):
 FAILED_METRICS_HEAD = ["combination", "sequence", "metric", "error"]
 
 
-def render_markdown(res, fig_names: dict) -> str:
+def render_markdown(res, fig_names: dict, vids: Videos | None = None) -> str:
     intro, (h, rows), (ch, crows), tests, failed = _sections(res)
     md = ["# Comparison report", ""] + [f"- {x}" for x in intro] + [""]
     md += ["## Summary", "", "`*` best, `~` not significantly different from the best "
            f"(paired Wilcoxon signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
            "Informational metrics (the Metrics table below) have no best value.", "",
            md_table(h, rows), ""]
+    if vids is not None:
+        md += markdown_section(vids)
     md += ["## Means with bootstrap 95% confidence intervals", "", md_table(ch, crows), ""]
     md += ["## Metrics", "", md_table(*metric_rows(res)), ""]
     for name, (fname, caption) in fig_names.items():
@@ -363,7 +374,7 @@ def render_markdown(res, fig_names: dict) -> str:
     return "\n".join(md)
 
 
-def render_html(res, figs: dict) -> str:
+def render_html(res, figs: dict, vids: Videos | None = None, embed: bool = True) -> str:
     intro, (h, rows), (ch, crows), tests, failed = _sections(res)
     e = html.escape
 
@@ -379,9 +390,11 @@ def render_html(res, figs: dict) -> str:
             "<p>&#9733; best; &asymp; not significantly different from the best (paired Wilcoxon "
             f"signed-rank, Holm-adjusted, alpha = {res['summary']['alpha']}). "
             "Informational metrics (the Metrics table below) have no best value.</p>",
-            html_table(h, rows, "summary"),
-            "<h2>Means with bootstrap 95% confidence intervals</h2>", html_table(ch, crows),
-            "<h2>Metrics</h2>", html_table(*metric_rows(res))]
+            html_table(h, rows, "summary")]
+    if vids is not None:
+        body += html_section(vids, embed)
+    body += ["<h2>Means with bootstrap 95% confidence intervals</h2>", html_table(ch, crows),
+             "<h2>Metrics</h2>", html_table(*metric_rows(res))]
     for name, (png, caption) in figs.items():
         b64 = base64.b64encode(png).decode("ascii")
         body += [f'<figure><img alt="{e(name)}" src="data:image/png;base64,{b64}">'
@@ -400,8 +413,30 @@ def render_html(res, figs: dict) -> str:
     return html_page("toolkit comparison", body)
 
 
-def render_report(res: dict, out_dir) -> dict:
-    """Write report.html, report.md and figures/*.png into ``out_dir``; returns the paths."""
+def render_report(res: dict, out_dir, db=None, *, embed: bool = True,
+                  db_missing: str = "no database was given to render them from",
+                  log=None) -> dict:
+    """Write report.html, report.md, figures/*.png and videos/*.webm into ``out_dir``.
+
+    Parameters
+    ----------
+    res : dict
+        A compare run's results.
+    out_dir : str or Path
+    db : Database, optional
+        The database the results were made from (checked by content hash by the caller,
+        see :func:`toolkit.report.videos.results_database`); without it the report has no
+        videos and says why (``db_missing``).
+    embed : bool
+        Embed the videos in report.html as data URIs (else it links ``videos/``).
+    log : callable, optional
+        Told about every video written.
+
+    Returns
+    -------
+    dict
+        ``html``, ``md`` (paths) and ``videos`` (:class:`toolkit.report.videos.Videos`).
+    """
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     figs = figures(res)
@@ -409,6 +444,7 @@ def render_report(res: dict, out_dir) -> dict:
     for name, (png, caption) in figs.items():
         write_bytes_atomic(out / "figures" / f"{name}.png", png)
         names[name] = (f"{name}.png", caption)
-    write_text_atomic(out / "report.md", render_markdown(res, names))
-    write_text_atomic(out / "report.html", render_html(res, figs))
-    return {"html": out / "report.html", "md": out / "report.md"}
+    vids = render_or_note(compare_videos, res, db, out, db_missing, log=log)
+    write_text_atomic(out / "report.md", render_markdown(res, names, vids))
+    write_text_atomic(out / "report.html", render_html(res, figs, vids, embed))
+    return {"html": out / "report.html", "md": out / "report.md", "videos": vids}

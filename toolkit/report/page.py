@@ -54,7 +54,8 @@ _STYLE = ("body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:
           "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
           "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
           "th{background:#f0f0f0}td:first-child{text-align:left}"
-          "figure{margin:1.5em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}"
+          "figure{margin:1.5em 0}img,video{max-width:100%;height:auto}"
+          "figcaption{color:#555;font-size:13px}"
           "p.note{color:#555;font-size:13px}"
           "pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}")
 

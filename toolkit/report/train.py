@@ -1,7 +1,10 @@
 """Reports of a training run (``toolkit train``), rendered from its results file alone.
 
 Metric labels are the results' own (``results["metrics"]``); the two objectives are named
-after the objective and the smoothness metric they are.
+after the objective and the smoothness metric they are. The videos show held-out test
+sequences with the trained and the default parameters beside the recording
+(:func:`toolkit.report.videos.train_videos`), rendered from the selections the results
+store and the database they were made from.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from pathlib import Path
 
 from toolkit.files import write_bytes_atomic, write_text_atomic
 from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
+from toolkit.report.videos import html_section, markdown_section, render_or_note, train_videos
 
 
 def label(res, metric: str) -> str:
@@ -136,16 +140,25 @@ def _intro(res):
             f"{res['wall_seconds']:.0f} s."]
 
 
-def render_train_report(res: dict, out_dir) -> dict:
+def render_train_report(res: dict, out_dir, db=None, *, embed: bool = True,
+                        db_missing: str = "no database was given to render them from",
+                        log=None) -> dict:
+    """Write report.html, report.md, figures/train-*.png and videos/train-*.webm.
+
+    Parameters as :func:`toolkit.report.compare.render_report`; returns ``html``, ``md``
+    and ``videos``.
+    """
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     figs = figures(res)
+    vids = render_or_note(train_videos, res, db, out, db_missing, log=log)
     for name, (png, _) in figs.items():
         write_bytes_atomic(out / "figures" / f"train-{name}.png", png)
     rows, cv, params = _tables(res)
     md = ["# Training report", ""] + [f"- {x}" for x in _intro(res)] + [""]
     md += ["## Held-out test sequences: trained against default parameters", "",
            md_table(HEAD_TEST, rows), ""]
+    md += markdown_section(vids)
     md += ["## Parameters", "", md_table(["parameter", "default", "trained"], params), ""]
     md += ["## Cross-validation over sequence folds (grid ratios)", "", md_table(HEAD_CV, cv), ""]
     for name, (_, cap) in figs.items():
@@ -157,12 +170,14 @@ def render_train_report(res: dict, out_dir) -> dict:
     body = ["<h1>Training report</h1>",
             "<ul>" + "".join(f"<li>{e(x).replace('`', '')}</li>" for x in _intro(res)) + "</ul>",
             "<h2>Held-out test sequences: trained against default parameters</h2>",
-            html_table(HEAD_TEST, rows), "<h2>Parameters</h2>",
-            html_table(["parameter", "default", "trained"], params),
-            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", html_table(HEAD_CV, cv)]
+            html_table(HEAD_TEST, rows)]
+    body += html_section(vids, embed)
+    body += ["<h2>Parameters</h2>", html_table(["parameter", "default", "trained"], params),
+             "<h2>Cross-validation over sequence folds (grid ratios)</h2>",
+             html_table(HEAD_CV, cv)]
     for name, (png, cap) in figs.items():
         body.append(f'<figure><img alt="{name}" src="data:image/png;base64,'
                     f'{base64.b64encode(png).decode()}"><figcaption>{e(cap)}</figcaption></figure>')
     body.append(f"<h2>Reproduction</h2><pre>{e(json.dumps({'config': res['config'], 'environment': res['environment']}, indent=1))}</pre>")
     write_text_atomic(out / "report.html", html_page("toolkit training", body))
-    return {"html": out / "report.html", "md": out / "report.md"}
+    return {"html": out / "report.html", "md": out / "report.md", "videos": vids}
