@@ -147,3 +147,33 @@ def test_a_cut_short_video_stops_at_its_last_whole_frame_or_says_it_is_damaged(t
         assert "cut.mp4" in str(e) and "\n" not in str(e)
     else:
         assert n < 30
+
+
+def test_webm_decodes_with_every_frame_its_content_and_its_sound(tmp_path):
+    from toolkit.video import write_webm
+
+    fps, sr, T = 25.0, 22050, 40
+    frames = _ramp(T)
+    info = write_webm(tmp_path / "v.webm", frames, fps, audio=_tone(T / fps, sr), sample_rate=sr)
+    assert (info["video_codec"], info["audio_codec"], info["format"]) == \
+        ("libvpx-vp9", "libopus", "webm")
+    back = read_mp4(tmp_path / "v.webm")
+    assert back["video_codec"] == "vp9" and back["n_frames"] == info["frames"] == T
+    assert back["fps"] == pytest.approx(fps) and back["frames"].shape == frames.shape
+    err = np.abs(back["frames"].astype(int) - frames.astype(int))
+    assert np.median(err) <= 2 and err.mean() < 4
+    assert back["sample_rate"] == 48000
+    assert abs(len(back["audio"]) / back["sample_rate"] - T / fps) < 1.0 / fps
+    spec = np.abs(np.fft.rfft(back["audio"]))
+    freq = np.fft.rfftfreq(len(back["audio"]), 1.0 / back["sample_rate"])
+    assert abs(freq[np.argmax(spec)] - 440) < 5
+
+
+def test_write_video_follows_the_suffix_and_refuses_others(tmp_path):
+    from toolkit.video import write_video
+
+    assert write_video(tmp_path / "a.webm", _ramp(3), 25)["video_codec"] == "libvpx-vp9"
+    assert write_video(tmp_path / "a.MP4", _ramp(3), 25)["format"] == "mp4"
+    with pytest.raises(VideoError, match=r"a\.avi: write a video as \.mp4 .* or \.webm"):
+        write_video(tmp_path / "a.avi", _ramp(3), 25)
+    assert not (tmp_path / "a.avi").exists()

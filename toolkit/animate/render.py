@@ -259,9 +259,9 @@ TILE_SIZE = 256
 #: Tiles per row, by default; more tiles wrap onto further rows.
 TILE_COLUMNS = 4
 _GAP = 4  # white pixels between tiles
-#: Blank pixels below the last row of labelled tiles, where a browser's video controls lie,
-#: so that they never hide the captions.
-CONTROLS_MARGIN = 44
+#: Blank pixels below the last row of labelled tiles, where a browser shows its video
+#: controls while paused (Chromium's take about 70 CSS pixels), so they never hide captions.
+CONTROLS_MARGIN = 84
 
 
 @dataclass(frozen=True)
@@ -298,7 +298,7 @@ def sequence_audio(db, os_: int):
 def _font_scale(size: int) -> tuple:
     """Title and caption font scales and band heights for tiles of ``size`` pixels."""
     k = max(size, 96) / 256.0
-    return 0.55 * k, 0.45 * k, int(round(24 * k)), int(round(20 * k))
+    return 0.6 * k, 0.5 * k, int(round(26 * k)), int(round(22 * k))
 
 
 def _fit_text(text: str, scale: float, width: int) -> str:
