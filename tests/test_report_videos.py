@@ -50,6 +50,8 @@ def test_spread_names_the_best_the_median_and_the_worst():
     assert [p[1] for p in spread(values, 3, +1)] == ["e", "a", "b"]
     assert [p[0] for p in spread(values, 4, -1)] == ["best", "rank 2 of 5", "rank 4 of 5",
                                                      "worst"]
+    even = {k: float(i) for i, k in enumerate("abcdefghijklmn")}  # 14: the 7th is a median
+    assert [p[0] for p in spread(even, 3, -1)] == ["best", "median", "worst"]
     assert spread(values, 10, -1)[-1] == ("worst", "e", 5.0) and len(spread(values, 10, -1)) == 5
     assert spread(values, 0, -1) == [] and spread({}, 3, -1) == []
 
@@ -64,7 +66,7 @@ def test_videos_show_the_ranked_sequences_of_the_best_combination(report):
     assert len(ranked) == 4
     # 4 sequences, 3 videos: ranks 1, 3 (the upper median) and 4
     assert [(v.rank, v.sequence) for v in vids.videos] == \
-        [("best", ranked[0]), ("rank 3 of 4", ranked[2]), ("worst", ranked[3])]
+        [("best", ranked[0]), ("median", ranked[2]), ("worst", ranked[3])]
     assert [v.value for v in vids.videos] == [per[v.sequence][metric] for v in vids.videos]
     for v in vids.videos:
         assert v.tiles == ["recording"] + list(res["combinations"])

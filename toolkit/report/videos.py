@@ -79,8 +79,9 @@ def settings(res) -> dict:
 def spread(values: dict, n: int, direction: int) -> list:
     """``n`` of ``values`` (name -> number) spread evenly over their ranking, best first.
 
-    Returns (rank label, name, value) triples: ``"best"``, ``"median"``, ``"worst"`` or
-    ``"rank k of N"``. Missing values (None, NaN) are not ranked.
+    Returns (rank label, name, value) triples: ``"best"``, ``"median"`` (for an even count,
+    either middle one), ``"worst"`` or ``"rank k of N"``. Missing values (None, NaN) are not
+    ranked.
     """
     ok = {k: float(v) for k, v in values.items() if v is not None and np.isfinite(v)}
     order = sorted(ok, key=lambda k: (-ok[k] if direction > 0 else ok[k], k))
@@ -94,7 +95,7 @@ def spread(values: dict, n: int, direction: int) -> list:
             label = "best"
         elif p == N - 1:
             label = "worst"
-        elif 2 * p == N - 1:
+        elif p in ((N - 1) // 2, N // 2):  # the median, or one of the two middle ones
             label = "median"
         else:
             label = f"rank {p + 1} of {N}"
