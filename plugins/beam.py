@@ -52,9 +52,11 @@ class BeamSelector(Selector):
 
 
 def _best(acc, W):
-    """Positions of the W smallest values, in increasing position order (deterministic)."""
+    """Positions of the W smallest values, in increasing position order; ties at the cut go
+    to the lower positions (as ``argmin`` breaks them, so width 1 is greedy exactly)."""
     if W >= len(acc):
         return np.arange(len(acc))
-    keep = np.argpartition(acc, W - 1)[:W]
-    keep.sort()
-    return keep
+    kth = np.partition(acc, W - 1)[W - 1]
+    below = np.flatnonzero(acc < kth)
+    tied = np.flatnonzero(acc == kth)[:W - len(below)]
+    return np.union1d(below, tied)

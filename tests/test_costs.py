@@ -17,6 +17,7 @@ def test_defaults_are_the_published_parameters():
     p = CostParams()
     assert (p.alpha_t, p.alpha_c, p.beta1, p.beta2, p.p, p.n) == (1.0, 1.0, 1.0, 1.0, 5, 10)
     assert p.w_form == "bounded" and p.backward_natural is False and p.max_candidates is None
+    assert p.continuation == "free"
 
 
 def test_unknown_key_names_it_and_lists_the_valid_keys():
@@ -33,6 +34,7 @@ def test_unknown_key_names_it_and_lists_the_valid_keys():
     ("beta2", 0.0, "> 0"), ("p", 1, ">= 2"), ("p", 2.5, "integer"), ("n", -1, ">= 0"),
     ("w_form", "linear", "bounded"), ("backward_natural", "yes", "true or false"),
     ("max_candidates", -3, ">= 1"), ("max_candidates", 2.5, "integer"), ("alpha_t", True, "number"),
+    ("continuation", "Free", "'free', 'literal'"), ("continuation", True, "'free', 'literal'"),
 ])
 def test_out_of_range_value_names_key_value_and_range(key, value, expect):
     with pytest.raises(ConfigError) as e:
@@ -48,7 +50,7 @@ def test_exponential_overflow_is_refused():
 
 def test_dict_round_trip_and_zero_cap_means_all():
     p = CostParams(alpha_c=2.5, p=3, w_form="exponential", backward_natural=True,
-                   max_candidates=40)
+                   continuation="literal", max_candidates=40)
     assert CostParams.from_dict(p.to_dict()) == p
     assert CostParams.from_dict({"max_candidates": 0}).max_candidates is None
     q = p.replace(p=4, n=2)
@@ -79,21 +81,71 @@ def test_g_cases():
     assert gb[1] == 0.0 and gb[2] == pytest.approx(w(1))
 
 
-def test_g_offsets_table_agrees_with_g_cost():
-    p = CostParams(p=4, w_form="exponential", beta2=0.5)
-    d, g = costs.g_offsets(p)
+@pytest.mark.parametrize("continuation", ["free", "literal"])
+@pytest.mark.parametrize("back", [False, True])
+def test_offset_table_agrees_with_the_definition(continuation, back):
+    p = CostParams(p=4, w_form="exponential", beta2=0.5, backward_natural=back,
+                   continuation=continuation)
+    d, g, charged = costs.offset_costs(p)
     assert d.tolist() == [-3, -2, -1, 0, 1, 2, 3]
     np.testing.assert_allclose(g, costs.g_cost(0, 100, 0, 100 + d, p))
+    # f is charged (weight 1) exactly where concat_cost charges it
+    q1 = np.zeros((len(d), 2))
+    q2 = np.tile([3.0, 4.0], (len(d), 1))
+    g2, f = costs.concat_cost(0, 100, q1, 0, 100 + d, q2, p)
+    np.testing.assert_allclose(g2, g)
+    np.testing.assert_allclose(f, 5.0 * charged)
+
+
+def test_a_natural_continuation_is_free_by_default_and_charged_f_when_literal():
+    q1, q2 = np.array([0.0, 0.0]), np.array([0.6, 0.8])  # one natural frame step apart
+    free, literal = CostParams(), CostParams(continuation="literal")
+    # the next recorded frame: CC = 0 by default; the source's formula charges f = 1
+    assert costs.concat_cost(0, 7, q1, 0, 8, q2, free) == (0.0, 0.0)
+    assert costs.concat_cost(0, 7, q1, 0, 8, q2, literal) == (0.0, pytest.approx(1.0))
+    # ... which makes the literal formula prefer repeating the frame (g = w_1, f = 0)
+    g_rep, f_rep = costs.concat_cost(0, 7, q1, 0, 7, q1, literal)
+    assert g_rep + f_rep == pytest.approx(free.w(1)) and g_rep + f_rep < 1.0
+    # f stays charged on everything that is not a natural continuation, in both settings
+    for p in (free, literal):
+        for os2, fn2 in ((0, 9), (0, 6), (1, 8), (0, 7)):
+            g, f = costs.concat_cost(0, 7, q1, os2, fn2, q2, p)
+            assert g > 0 and f == pytest.approx(1.0)
+    # a backward step is natural (free) only with backward_natural
+    back = CostParams(backward_natural=True)
+    assert costs.concat_cost(0, 7, q1, 0, 6, q2, back) == (0.0, 0.0)
+    assert costs.natural_continuation([0, 0, 0, 1], 7, [0, 0, 0, 0], [8, 6, 7, 8], free).tolist() \
+        == [True, False, False, False]
+    assert costs.natural_continuation(0, 7, 0, 6, back)
+
+
+def test_concat_cost_broadcasts_like_its_parts():
+    rng = np.random.default_rng(2)
+    os1, fn1 = rng.integers(0, 2, size=(5, 1)), rng.integers(0, 6, size=(5, 1))
+    os2, fn2 = rng.integers(0, 2, size=(1, 4)), rng.integers(0, 6, size=(1, 4))
+    X1, X2 = rng.normal(size=(5, 1, 3)), rng.normal(size=(1, 4, 3))
+    p = CostParams(p=3, continuation="free")
+    g, f = costs.concat_cost(os1, fn1, X1, os2, fn2, X2, p)
+    assert g.shape == f.shape == (5, 4)
+    nat = costs.natural_continuation(os1, fn1, os2, fn2, p)
+    np.testing.assert_allclose(g, costs.g_cost(os1, fn1, os2, fn2, p))
+    np.testing.assert_allclose(f, np.where(nat, 0.0, costs.f_cost(X1, X2)))
+    assert (g[nat] == 0).all() and (g[~nat] > 0).all()
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(-12, 12), st.booleans(), st.integers(2, 7),
-       st.sampled_from(["bounded", "exponential"]), st.booleans(), st.floats(0.1, 3.0))
-def test_g_never_exceeds_w_p(m, same, p, form, back, beta2):
-    # the lattice prices every pair at w_p first and lowers neighbours: needs g <= w_p
-    prm = CostParams(p=p, w_form=form, backward_natural=back, beta2=beta2)
-    g = float(costs.g_cost(0, 50, 0 if same else 1, 50 + m, prm))
+       st.sampled_from(["bounded", "exponential"]), st.booleans(), st.floats(0.1, 3.0),
+       st.sampled_from(["free", "literal"]))
+def test_no_pair_costs_more_than_a_jump_priced_w_p_plus_f(m, same, p, form, back, beta2, cont):
+    # the lattice prices every pair at w_p + f first and lowers neighbours to their exact
+    # cost, and its pruning bound uses the same fact: needs 0 <= g <= w_p and
+    # 0 <= charged f <= f
+    prm = CostParams(p=p, w_form=form, backward_natural=back, beta2=beta2, continuation=cont)
+    q1, q2 = np.array([1.0, 2.0]), np.array([-0.5, 0.25])
+    g, f = (float(x) for x in costs.concat_cost(0, 50, q1, 0 if same else 1, 50 + m, q2, prm))
     assert 0.0 <= g <= prm.w_jump + 1e-12
+    assert 0.0 <= f <= float(costs.f_cost(q1, q2))
     if not same or abs(m) >= p:
         assert g == pytest.approx(prm.w_jump)
 

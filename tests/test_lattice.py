@@ -158,6 +158,7 @@ def test_bad_arrays_are_refused():
 @pytest.mark.parametrize("dtype,tol", [(np.float64, 1e-9), (np.float32, 2e-4)])
 def test_concat_costs_equal_the_definition(dtype, tol):
     rng = np.random.default_rng(0)
+    seen = set()
     for _ in range(40):
         lat = random_lattice(rng, n_steps=int(rng.integers(2, 6)), dtype=dtype)
         for i in range(1, lat.n_steps):
@@ -165,15 +166,17 @@ def test_concat_costs_equal_the_definition(dtype, tol):
             cc, g, f = lat.concat_costs(i, parts=True)
             np.testing.assert_allclose(cc, ref, atol=tol, rtol=tol)
             a, b = lat.candidates(i - 1)[:, None], lat.candidates(i)[None, :]
-            np.testing.assert_allclose(
-                g, costs.g_cost(lat.os[a], lat.fn[a], lat.os[b], lat.fn[b], lat.params),
-                atol=1e-6)
-            np.testing.assert_allclose(f, costs.f_cost(lat.features[a], lat.features[b]),
-                                       atol=tol * 10, rtol=tol)
+            X = lat.features
+            g_ref, f_ref = costs.concat_cost(lat.os[a], lat.fn[a], X[a], lat.os[b], lat.fn[b],
+                                             X[b], lat.params)
+            np.testing.assert_allclose(g, g_ref, atol=1e-6)
+            np.testing.assert_allclose(f, f_ref, atol=tol * 10, rtol=tol)
+            seen.add(lat.params.continuation)
             sub = np.flatnonzero(rng.random(lat.n_candidates(i - 1)) < 0.6)
             if sub.size:
                 np.testing.assert_allclose(lat.concat_costs(i, prev=sub), ref[sub], atol=tol,
                                            rtol=tol)
+    assert seen == {"free", "literal"}  # both definitions were exercised
 
 
 @pytest.mark.parametrize("dtype,tol", [(np.float64, 1e-9), (np.float32, 2e-4)])
@@ -231,8 +234,15 @@ def test_path_costs_by_hand():
     lat = build_lattice(X, os_, fn, ph, _targets(["AA"] * 3), prm, dtype=np.float64)
     c = lat.path_costs(lat.positions_of([0, 1, 2]))
     np.testing.assert_allclose(c["g"], [0, 0, prm.w_jump])
-    np.testing.assert_allclose(c["f"], [0, 5, 1])
+    np.testing.assert_allclose(c["f"], [0, 0, 1])  # the natural continuation is free
     np.testing.assert_allclose(c["tc"], [0, 0, 0])  # n=0, same phone: M(AA, AA) = 0
+    assert c["total"] == pytest.approx(0.5 * (1 + prm.w_jump))
+    # the source's literal formula charges f = 5 on the natural continuation too
+    lit = build_lattice(X, os_, fn, ph, _targets(["AA"] * 3),
+                        prm.replace(continuation="literal"), dtype=np.float64)
+    c = lit.path_costs(lit.positions_of([0, 1, 2]))
+    np.testing.assert_allclose(c["f"], [0, 5, 1])
+    np.testing.assert_allclose(c["cc"], [0, 5, 1 + prm.w_jump])
     assert c["total"] == pytest.approx(0.5 * (6 + prm.w_jump))
     with pytest.raises(ValueError, match="not a candidate"):
         lat.positions_of([0, 1, 9])

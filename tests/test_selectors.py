@@ -1,6 +1,7 @@
 """Selectors: conformance (against brute force), the checks failing when they should,
 run_selector's fairness, their relations, synthesise, and the CLI."""
 
+import functools
 import time
 import unittest
 
@@ -23,7 +24,9 @@ from toolkit.selection import (
     run_selector,
     synthesise,
 )
+from toolkit.selection import costs
 from toolkit.testing import parametrize_with_checks
+from toolkit.testing import selectors as check_module
 from toolkit.testing.selectors import (
     brute_force_path,
     check_selector,
@@ -63,6 +66,22 @@ def test_viterbi_matches_brute_force_on_random_lattices(seed):
     bpos, _ = brute_force_path(lat)
     best = lat.path_costs(bpos)["total"]
     assert path.total == pytest.approx(best, rel=1e-7, abs=1e-9)
+
+
+@pytest.mark.parametrize("continuation", ["free", "literal"])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_viterbi_and_beam_match_brute_force_with_either_continuation(continuation, dtype):
+    # the fast paths (all-pairs product, neighbour fix-up, pruned min-plus) follow the one
+    # definition of CC in costs.py in both settings, not only the default
+    rng = np.random.default_rng(21)
+    tol = 1e-7 if dtype == np.float64 else 1e-4
+    for _ in range(60):
+        lat = random_lattice(rng, dtype=dtype, continuation=continuation)
+        assert lat.params.continuation == continuation
+        bpos, _ = brute_force_path(lat)
+        best = lat.path_costs(bpos)["total"]
+        for sel in (ViterbiSelector(), BeamSelector(width=64)):
+            assert sel.select(lat).total == pytest.approx(best, rel=tol, abs=1e-9)
 
 
 def test_wide_beam_equals_viterbi_and_width_one_equals_greedy():
@@ -129,6 +148,24 @@ def test_breaking_the_neighbour_fix_up_makes_the_exact_check_fail(monkeypatch):
         return np.full((len(os), len(deltas)), len(os), dtype=np.int64)
 
     monkeypatch.setattr(neighbours, "neighbour_table", no_neighbours)
+    with pytest.raises(AssertionError, match="brute force finds"):
+        check_selector_matches_brute_force(ViterbiSelector())
+
+
+def test_charging_f_on_free_continuations_in_the_fast_path_makes_the_exact_check_fail(
+        monkeypatch):
+    # the lattice's neighbour fix-up takes g and the charged f of each frame offset from
+    # costs.offset_costs; the brute-force reference prices pairs with costs.concat_cost.
+    # Charging f on natural continuations in the fix-up alone (the literal formula under a
+    # "free" parameter set) must be caught: the reference is independent of the fast path
+    def charged_everywhere(params):
+        deltas, g, charged = offset_costs_of_costs(params)
+        return deltas, g, np.ones_like(charged)
+
+    offset_costs_of_costs = costs.offset_costs
+    monkeypatch.setattr(costs, "offset_costs", charged_everywhere)
+    monkeypatch.setattr(check_module, "random_lattice",
+                        functools.partial(random_lattice, continuation="free"))
     with pytest.raises(AssertionError, match="brute force finds"):
         check_selector_matches_brute_force(ViterbiSelector())
 

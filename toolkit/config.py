@@ -55,6 +55,9 @@ DEFAULTS: dict = {
         "n": 10,
         "w_form": "bounded",
         "backward_natural": False,
+        # "free": a natural continuation (the next recorded frame) costs nothing, CC = 0;
+        # "literal": f is charged on every pair, as the source's formula is written
+        "continuation": "free",
         "max_candidates": 0,
     },
     "metrics": {

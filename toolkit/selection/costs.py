@@ -17,11 +17,23 @@ Definitions, for a candidate ``u2`` at target frame ``i`` following ``u1`` at fr
   ``2 <= |m| < p``, and ``w_p`` for ``|m| >= p`` or different sequences;
   ``w_m = 1 - exp(-beta2 m)`` (``w_form="bounded"``, the default) or ``exp(beta2 m)``
   (``"exponential"``);
-* ``f(u1, u2) = ||q(u1) - q(u2)||_2``;
+* ``f(u1, u2) = ||q(u1) - q(u2)||_2``, charged on every pair except natural continuations
+  (the pairs with ``g = 0``) with ``continuation="free"``, the default: joining a frame to
+  the next recorded one costs nothing, ``CC = 0``, as consecutive units join for free in
+  speech unit selection (Hunt and Black 1996). ``continuation="literal"`` charges ``f`` on
+  every pair, the source's formula as written;
 * ``CC = g + f``; the objective of a path is ``alpha_t * sum TC + alpha_c * sum CC``.
 
-Both ``w_m`` forms increase with ``m``, so ``0 <= g <= w_p`` always: the lattice relies on it
-(it prices every pair at ``w_p`` and then lowers the few same-sequence neighbours).
+Why free is the default (SYSTEM.md section 3): features are scaled so that a natural frame
+step is about 1, so under the literal formula playing the next recorded frame (``g = 0``,
+``f ~ 1``) costs more than repeating the current one (``g = w_1 = 0.63``, ``f = 0``), and
+raising ``alpha_c`` freezes the mouth instead of favouring recorded runs.
+
+:func:`concat_cost` is the definition applied pair by pair; :func:`offset_costs` tabulates it
+for the same-sequence frame offsets the lattice's fast paths look up. Both ``w_m`` forms
+increase with ``m``, so ``0 <= g <= w_p``, and the charged ``f`` lies between 0 and
+``||q(u1) - q(u2)||``: the lattice relies on both (it prices every pair at ``w_p + f`` and
+then lowers the few same-sequence neighbours to their exact cost).
 """
 
 from __future__ import annotations
@@ -36,6 +48,9 @@ import numpy as np
 from toolkit.errors import ConfigError
 
 W_FORMS = ("bounded", "exponential")
+#: ``continuation``: natural continuations cost nothing (``"free"``), or are charged ``f``
+#: like every other pair (``"literal"``, the source's formula as written).
+CONTINUATIONS = ("free", "literal")
 
 #: Valid range of every parameter, as shown in error messages.
 RANGES = {
@@ -47,6 +62,7 @@ RANGES = {
     "n": "an integer >= 0",
     "w_form": "one of 'bounded', 'exponential'",
     "backward_natural": "true or false",
+    "continuation": "one of 'free', 'literal'",
     "max_candidates": "an integer >= 1, or 0 / None for all same-phone samples",
 }
 
@@ -77,8 +93,13 @@ class CostParams:
         ``w_m = 1 - exp(-beta2 m)`` or ``w_m = exp(beta2 m)`` (SYSTEM.md: the source's
         formula is unreadable; bounded is the default).
     backward_natural : bool
-        Whether a backward step ``fn(u2) = fn(u1) - 1`` costs 0 like a forward one
-        (default False: it costs ``w_1``).
+        Whether a backward step ``fn(u2) = fn(u1) - 1`` is a natural continuation like a
+        forward one (default False: it costs ``w_1``).
+    continuation : {"free", "literal"}
+        ``"free"`` (default): a natural continuation costs nothing, ``CC = g + f = 0``.
+        ``"literal"``: ``f`` is charged on every pair, natural continuations included (the
+        source's formula as written; with features scaled to natural frame steps it makes
+        repeating a frame cheaper than playing the recording).
     max_candidates : int or None
         Keep only the K candidates per target with the lowest target cost (None: all
         same-phone samples). ``0`` is accepted as None, since TOML has no null.
@@ -97,6 +118,7 @@ class CostParams:
     n: int = 10
     w_form: str = "bounded"
     backward_natural: bool = False
+    continuation: str = "free"
     max_candidates: int | None = None
 
     def __post_init__(self):
@@ -119,6 +141,8 @@ class CostParams:
         if not isinstance(self.backward_natural, (bool, np.bool_)):
             raise _bad("backward_natural", self.backward_natural)
         object.__setattr__(self, "backward_natural", bool(self.backward_natural))
+        if not isinstance(self.continuation, str) or self.continuation not in CONTINUATIONS:
+            raise _bad("continuation", self.continuation)
         k = self.max_candidates
         if k is not None:
             if isinstance(k, bool) or not _is_int(k) or int(k) < 0:
@@ -292,22 +316,68 @@ def g_cost(os1, fn1, os2, fn2, params: CostParams) -> np.ndarray:
 
     ``u1`` is the sample at the earlier target frame, ``u2`` the one after it.
     """
+    m, same = _delta(os1, fn1, os2, fn2)
+    return _g_of_delta(m, same, params)
+
+
+def natural_continuation(os1, fn1, os2, fn2, params: CostParams) -> np.ndarray:
+    """Whether ``u2`` continues ``u1``'s recording (the pairs with ``g = 0``), elementwise.
+
+    Same sequence and ``fn(u2) = fn(u1) + 1``; also ``fn(u1) - 1`` with ``backward_natural``.
+    """
+    m, same = _delta(os1, fn1, os2, fn2)
+    return same & _natural_of_delta(m, params)
+
+
+def concat_cost(os1, fn1, q1, os2, fn2, q2, params: CostParams):
+    """The concatenation cost of pairs ``(u1, u2)``, elementwise: the one definition.
+
+    Parameters
+    ----------
+    os1, fn1, os2, fn2 : array-like of int
+        Sequence and frame number of ``u1`` (earlier frame) and ``u2``; broadcast together.
+    q1, q2 : array-like of shape (..., d)
+        Their feature vectors (broadcast along the leading axes).
+    params : CostParams
+
+    Returns
+    -------
+    g, f : ndarray of float64
+        The continuity cost and the charged feature distance: ``||q1 - q2||``, or 0 for a
+        natural continuation with ``continuation="free"``. ``CC = g + f``.
+    """
+    g = g_cost(os1, fn1, os2, fn2, params)
+    f = f_cost(q1, q2)
+    if params.continuation == "free":
+        f = np.where(natural_continuation(os1, fn1, os2, fn2, params), 0.0, f)
+    return g, np.asarray(f, dtype=np.float64)
+
+
+def _delta(os1, fn1, os2, fn2):
     os1, fn1, os2, fn2 = (np.asarray(a) for a in (os1, fn1, os2, fn2))
-    m = fn2.astype(np.int64) - fn1.astype(np.int64)
-    return _g_of_delta(m, os1 == os2, params)
+    return fn2.astype(np.int64) - fn1.astype(np.int64), os1 == os2
+
+
+def _natural_of_delta(m, params: CostParams) -> np.ndarray:
+    m = np.asarray(m)
+    return (m == 1) | ((m == -1) & params.backward_natural)
 
 
 def _g_of_delta(m, same, params: CostParams) -> np.ndarray:
     am = np.abs(m)
     g = np.where(am >= params.p, params.w_jump, params.w(np.maximum(am, 1)))
-    g = np.where(m == 1, 0.0, g)
-    g = np.where(m == -1, 0.0 if params.backward_natural else float(params.w(1)), g)
+    g = np.where(m == -1, float(params.w(1)), g)
     g = np.where(m == 0, float(params.w(1)), g)
+    g = np.where(_natural_of_delta(m, params), 0.0, g)
     return np.where(same, g, params.w_jump)
 
 
-def g_offsets(params: CostParams):
-    """The same-sequence frame offsets with ``g < w_p`` (or = for the largest skips).
+def offset_costs(params: CostParams):
+    """The definition tabulated for same-sequence frame offsets ``-(p-1) .. p-1``.
+
+    These are the only pairs that can cost less than a jump (``g < w_p``, or = for the
+    largest skips): the lattice finds them through a neighbour table and takes their cost
+    from here.
 
     Returns
     -------
@@ -315,9 +385,13 @@ def g_offsets(params: CostParams):
         ``fn(u2) - fn(u1)`` from ``-(p-1)`` to ``p-1``.
     g : ndarray of shape (2p-1,)
         ``g`` for a same-sequence pair at that offset.
+    f_charged : ndarray of shape (2p-1,)
+        1.0 where ``f`` is charged at that offset, 0.0 where it is not (natural
+        continuations with ``continuation="free"``).
     """
     deltas = np.arange(-(params.p - 1), params.p)
-    return deltas, _g_of_delta(deltas, True, params)
+    free = _natural_of_delta(deltas, params) & (params.continuation == "free")
+    return deltas, _g_of_delta(deltas, True, params), np.where(free, 0.0, 1.0)
 
 
 def f_cost(q1, q2) -> np.ndarray:

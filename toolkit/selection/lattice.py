@@ -11,8 +11,10 @@ Speed (DESIGN.md, Performance). ``CC = g + f`` for all pairs of two candidate se
 computed as ``w_p + f`` with ``f`` from one matrix product of augmented feature vectors
 (``[q, |q|^2, 1] . [-2q, 1, |q|^2] = |q_a - q_b|^2``), and then lowered for the few
 same-sequence neighbours (frame offsets ``-(p-1) .. p-1``), found through a per-sample
-neighbour table rather than a loop over pairs; their ``f`` is taken from the feature
-differences, exactly. This is correct because ``0 <= g <= w_p``. The Viterbi step
+neighbour table rather than a loop over pairs; their ``g`` and charged ``f`` come from
+:func:`toolkit.selection.costs.offset_costs` (``f`` from the feature differences, exactly;
+none on a free natural continuation). This is correct because ``0 <= g <= w_p`` and
+``0 <= charged f <= f``: no pair costs more than ``w_p + f``. The Viterbi step
 (:meth:`Lattice.best_transitions`) is also pruned exactly: a predecessor whose accumulated
 cost plus ``w_p`` already exceeds a known upper bound cannot win, so each candidate is compared
 only with a prefix of the predecessors sorted by accumulated cost. Consecutive targets with
@@ -80,9 +82,10 @@ class Lattice:
         self._tcs = [_frozen(t) for t in tcs]
         self._wtcs = [None] * len(tcs)
         self._vectors = minplus.pair_vectors(features, params.alpha_c, self.dtype)
-        deltas, g_col = _costs.g_offsets(params)
+        deltas, g_col, f_col = _costs.offset_costs(params)
         self._neighbours = NeighbourTables(os, fn, self._sets, self._set_of_step,
-                                           self._vectors.Q, deltas, g_col, params.alpha_c)
+                                           self._vectors.Q, deltas, g_col, f_col,
+                                           params.alpha_c)
 
     # --- what a selector reads --------------------------------------------------------
     @property
@@ -208,8 +211,9 @@ class Lattice:
 
         Returns
         -------
-        dict with ``indices`` (T,) sample indices, ``tc``, ``g``, ``f``, ``cc`` (T,) raw
-        per-step values (``g[0] = f[0] = cc[0] = 0``) and ``total``
+        dict with ``indices`` (T,) sample indices, ``tc``, ``g``, ``f`` (the charged feature
+        distance: 0 on a free natural continuation), ``cc`` (T,) raw per-step values
+        (``g[0] = f[0] = cc[0] = 0``) and ``total``
         (``alpha_t * sum tc + alpha_c * sum cc``).
         """
         pos = np.asarray(positions, dtype=np.int64).reshape(-1)
@@ -226,9 +230,9 @@ class Lattice:
         f = np.zeros(T)
         if T > 1:
             a, b = idx[:-1], idx[1:]
-            g[1:] = _costs.g_cost(self.os[a], self.fn[a], self.os[b], self.fn[b], self.params)
             X = np.asarray(self.features)
-            f[1:] = _costs.f_cost(X[a], X[b])
+            g[1:], f[1:] = _costs.concat_cost(self.os[a], self.fn[a], X[a], self.os[b],
+                                              self.fn[b], X[b], self.params)
         cc = g + f
         total = self.params.alpha_t * tc.sum() + self.params.alpha_c * cc.sum()
         return {"indices": idx, "tc": tc, "g": g, "f": f, "cc": cc, "total": float(total)}

@@ -6,12 +6,16 @@ Speed. ``|q_a - q_b|^2`` for all pairs of two sets is one matrix product of augm
 ``[q, |q|^2, 1] . [-2q, 1, |q|^2]``, on centred features (distances are unchanged and the
 product loses less precision to cancellation); ``alpha_c^2`` is folded into one side, so the
 square root gives ``alpha_c f`` with no extra pass. Every pair is priced ``w_p + f`` and the
-few same-sequence neighbours, whose ``g`` is lower (``0 <= g <= w_p``), are taken from the
-step's neighbour tables (:mod:`toolkit.selection.neighbours`) with their exact cost.
+few same-sequence neighbours, which cost less (``0 <= g <= w_p``, and the charged ``f`` is
+between 0, on a free natural continuation, and ``f``), are taken from the step's neighbour
+tables (:mod:`toolkit.selection.neighbours`) with their exact cost.
 
-Pruning, and why it is exact. Since ``f >= 0``, a predecessor ``k`` can win the dense part
+Pruning, and why it is exact. Every pair's exact cost is at most its dense price
+``w_p + f``, so the dense price of any pair, like the exact cost of any neighbour, is an
+upper bound of ``best[j]``. Since ``f >= 0``, a predecessor ``k`` can win the dense part
 for ``j`` only if ``acc[k] + alpha_c w_p`` is below an upper bound ``u[j]`` of ``best[j]``:
-the better of the best neighbour and the cheapest-``acc`` predecessor. With the predecessors
+the better of the best neighbour and the cheapest-``acc`` predecessor; a neighbour that is
+cut from the dense part is still compared through its exact cost. With the predecessors
 sorted by ``acc``, each ``j`` needs only a prefix of them; rows with similar prefix lengths
 share a block that fits a core's cache. The result is the minimum, not an approximation.
 Steps with fewer than :data:`DIRECT_ELEMENTS` pairs are computed whole in one block instead,

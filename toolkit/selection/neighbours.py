@@ -3,9 +3,10 @@
 The all-pairs computation (:mod:`toolkit.selection.minplus`) prices every pair of candidates
 of two consecutive steps as a jump, ``w_p + f``. Only a candidate's same-sequence neighbours
 (frame offsets ``-(p-1) .. p-1``, the only pairs with ``g < w_p``) cost less; these tables
-list them per step, with their exact ``g`` and with ``f`` from the feature differences
-(no cancellation, unlike the matrix-product form), so that overwriting or adding those few
-pairs gives the exact cost of every pair.
+list them per step, with their exact ``g`` and charged ``f``
+(:func:`toolkit.selection.costs.offset_costs`: none on a free natural continuation, else
+from the feature differences, with no cancellation, unlike the matrix-product form), so
+that overwriting or adding those few pairs gives the exact cost of every pair.
 
 Speed. The neighbours of every sample are found once through a per-sample table
 (:func:`neighbour_table`), not a loop over pairs, and the tables of many steps are built
@@ -34,7 +35,7 @@ class StepNeighbours(NamedTuple):
         Position in ``candidates(i - 1)`` of the neighbour at each offset; -1 where there is
         none.
     cost : ndarray of shape (L, 2p - 1), float64
-        Its weighted cost ``alpha_c * (g + f)``; inf where there is none.
+        Its weighted cost ``alpha_c * (g + f)`` (``f`` as charged); inf where there is none.
     rows : ndarray of shape (n,), int64
         The existing pairs, as lists: the position ``j`` in ``candidates(i)`` ...
     prev : ndarray of shape (n,), int64
@@ -42,7 +43,7 @@ class StepNeighbours(NamedTuple):
     weighted : ndarray of shape (n,), float64
         ... the weighted cost ``alpha_c * (g + f)`` ...
     g, f : ndarray of shape (n,)
-        ... and the raw ``g`` and ``f``.
+        ... and the raw ``g`` and charged ``f``.
     """
 
     pos: np.ndarray
@@ -99,18 +100,19 @@ class NeighbourTables:
         Which of ``sets`` each step uses.
     Q : ndarray of shape (n_samples, d)
         Centred features in the search's dtype (their differences give ``f``).
-    deltas, g_col : ndarray of shape (2p - 1,)
-        Frame offsets ``fn[b] - fn[a]`` with ``g < w_p`` and their ``g``
-        (:func:`toolkit.selection.costs.g_offsets`).
+    deltas, g_col, f_col : ndarray of shape (2p - 1,)
+        Frame offsets ``fn[b] - fn[a]`` with ``g < w_p``, their ``g``, and 1 where ``f`` is
+        charged at that offset, 0 where not (:func:`toolkit.selection.costs.offset_costs`).
     alpha_c : float
     """
 
-    def __init__(self, os, fn, sets, set_of_step, Q, deltas, g_col, alpha_c: float):
+    def __init__(self, os, fn, sets, set_of_step, Q, deltas, g_col, f_col, alpha_c: float):
         self._os = os
         self._sets = sets
         self._set_of_step = set_of_step
         self._Q = Q
         self._g_col = g_col
+        self._f_col = np.asarray(f_col, dtype=Q.dtype)
         self._alpha_c = alpha_c
         self._nbr = neighbour_table(os, fn, deltas)
         self._cache: dict = {}
@@ -182,7 +184,7 @@ class NeighbourTables:
         # cancellation, unlike the matrix-product form used for all pairs
         Q = self._Q
         diff = Q[Bcat[jj]] - Q[Acat[offA[pb[jj]] + P[jj, cc_]]]
-        fv = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        fv = np.sqrt(np.einsum("ij,ij->i", diff, diff)) * self._f_col[cc_]
         gv = self._g_col[cc_]
         wv = self._alpha_c * (gv + fv)
         w = np.full(P.shape, np.inf)

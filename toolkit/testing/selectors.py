@@ -30,7 +30,7 @@ from toolkit.errors import ToolkitError
 from toolkit.registry import discover
 from toolkit.selection import Path, run_selector
 from toolkit.selection.build import build_lattice
-from toolkit.selection.costs import CostParams, f_cost, g_cost
+from toolkit.selection.costs import CONTINUATIONS, CostParams, concat_cost
 from toolkit.selection.targets import Targets
 from toolkit.testing.features import (
     check_entry_point_name,
@@ -47,7 +47,8 @@ ATOL = 1e-6
 
 
 def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=None, d=None,
-                   params=None, max_candidates=None, dtype=np.float64, follow=None):
+                   params=None, max_candidates=None, dtype=np.float64, follow=None,
+                   continuation=None):
     """A small random lattice with realistic structure, for brute-force comparisons.
 
     Features are random walks along each sequence (consecutive frames are close), phones
@@ -61,12 +62,15 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
     n_steps, n_sequences, frames, n_phones, d : int, optional
         Drawn at random (small) when not given.
     params : CostParams, optional
-        Drawn at random over every option (w forms, backward steps, p, n, weights) if None.
+        Drawn at random over every option (w forms, backward steps, free or literal
+        continuations, p, n, weights) if None.
     max_candidates : int, optional
     dtype : numpy dtype
         Precision of the lattice's all-pairs computations.
     follow : bool, optional
         Targets copy a recorded stretch (default: drawn, mostly True).
+    continuation : {"free", "literal"}, optional
+        Replaces the drawn (or given) ``params.continuation``.
 
     Returns
     -------
@@ -86,7 +90,10 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
             beta1=float(rng.uniform(0, 2)), beta2=float(rng.uniform(0.2, 2)),
             p=int(rng.integers(2, 6)), n=int(rng.integers(0, 4)),
             w_form=str(rng.choice(["bounded", "exponential"])),
-            backward_natural=bool(rng.integers(2)), max_candidates=max_candidates)
+            backward_natural=bool(rng.integers(2)),
+            continuation=str(rng.choice(CONTINUATIONS)), max_candidates=max_candidates)
+    if continuation is not None:
+        params = params.replace(continuation=continuation)
     inventory = tuple(f"P{k}" for k in range(n_phones - 1)) + ("SIL",)
     os_, fn, ph, X = [], [], [], []
     for s in range(n_sequences):
@@ -124,18 +131,17 @@ def random_lattice(rng, n_steps=None, n_sequences=None, frames=None, n_phones=No
 
 
 def reference_concat_costs(lattice, i) -> np.ndarray:
-    """``alpha_c * (g + f)`` between all candidates of steps ``i-1`` and ``i``, float64.
+    """``alpha_c * CC`` between all candidates of steps ``i-1`` and ``i``, float64.
 
-    Straight from :func:`toolkit.selection.costs.g_cost` and
-    :func:`toolkit.selection.costs.f_cost` on every pair, independent of the lattice's fast
-    paths (matrix-product distances, neighbour tables, pruning): the reference they are
-    checked against.
+    Straight from :func:`toolkit.selection.costs.concat_cost` (the definition) applied to
+    every pair, independent of the lattice's fast paths (matrix-product distances, neighbour
+    tables and their offset table, pruning): the reference they are checked against.
     """
     a = lattice.candidates(i - 1)[:, None]
     b = lattice.candidates(i)[None, :]
     X = np.asarray(lattice.features, dtype=np.float64)
-    g = g_cost(lattice.os[a], lattice.fn[a], lattice.os[b], lattice.fn[b], lattice.params)
-    f = f_cost(X[a], X[b])
+    g, f = concat_cost(lattice.os[a], lattice.fn[a], X[a], lattice.os[b], lattice.fn[b], X[b],
+                       lattice.params)
     return lattice.params.alpha_c * (g + f)
 
 
