@@ -57,26 +57,12 @@ def test_audio_length_matches_video_length_within_one_frame(result, decoded, sma
     assert np.abs(decoded["audio"]).max() > 0.05  # it is speech, not silence
 
 
-@pytest.fixture(scope="module")
-def lip_result(small_db, tmp_path_factory):
-    """The same text with the target cost weighted up (alpha_c / alpha_t = 0.1).
-
-    With the published ratio 1 on this half-minute corpus, Viterbi keeps the nearly closed
-    first and last frames of a recorded /aa/ (repeating them) rather than its open middle,
-    because f = ||q(u1) - q(u2)|| charges the recording's own opening movement (about 7
-    natural frame steps) even on natural continuations. Lip synchronisation is what this
-    test checks, so it uses a target-weighted operating point, as `toolkit train` would pick.
-    """
-    from toolkit.animate.pipeline import animate
-
-    out = tmp_path_factory.mktemp("lips") / "lips.mp4"
-    return animate(TEXT, out, db=small_db, features="pca", params={"alpha_c": 0.1},
-                   progress=False)
-
-
-def test_mouth_is_closed_on_bilabials_and_open_on_aa(lip_result, small_db):
-    height = small_db.geometry[np.asarray(lip_result["indices"]), 0]
-    labels = np.asarray(lip_result["frame_phones"])
+def test_mouth_is_closed_on_bilabials_and_open_on_aa(result, small_db):
+    # with the published parameters (alpha_c / alpha_t = 1): natural continuations are
+    # free, so Viterbi plays a recorded /aa/ through its open middle instead of repeating
+    # its nearly closed first frame
+    height = small_db.geometry[np.asarray(result["indices"]), 0]
+    labels = np.asarray(result["frame_phones"])
     closed = height[np.isin(labels, ["P", "B", "M"])]
     open_ = height[labels == "AA"]
     assert len(closed) >= 5 and len(open_) >= 5
@@ -85,13 +71,6 @@ def test_mouth_is_closed_on_bilabials_and_open_on_aa(lip_result, small_db):
     assert np.median(closed) < lo + 0.25 * (hi - lo)
     assert np.median(open_) > lo + 0.5 * (hi - lo)
     assert np.median(closed) < 0.5 * np.median(open_)
-
-
-def test_bilabials_are_closed_with_the_published_parameters(result, small_db):
-    height = small_db.geometry[np.asarray(result["indices"]), 0]
-    labels = np.asarray(result["frame_phones"])
-    lo, hi = np.percentile(small_db.geometry[:, 0], [5, 95])
-    assert np.median(height[np.isin(labels, ["P", "B", "M"])]) < lo + 0.25 * (hi - lo)
 
 
 def test_selected_samples_carry_the_target_phone(result, small_db):
