@@ -9,7 +9,7 @@ from toolkit.cli import main
 from toolkit.config import DEFAULTS, dumps, load_config
 from toolkit.errors import ConfigError
 from toolkit.selection.costs import CostParams
-from toolkit.selection.params import costs_table, load_params
+from toolkit.selection.params import costs_table, load_params, read_params
 
 
 def test_none_and_costparams_pass_through_and_a_table_fills_the_defaults():
@@ -113,9 +113,13 @@ def test_trained_toml_is_read_back_whatever_the_names_hold(tmp_path):
     trained = CostParams(alpha_c=0.4641, beta2=2.0, w_form="exponential")
     res = {"trained_params": trained.to_dict(), "features_name": "my\nplugin [x] = 1",
            "selector": 'sel "q"', "objective": "geometry", "pareto": False,
-           "corpus": {"content_hash": "ab" * 32}, "chosen": {"ratio": 0.4641}}
+           "corpus": {"content_hash": "ab" * 32}, "chosen": {"ratio": 0.4641},
+           "split": {"seed": 3, "test_fraction": 0.2, "test": ['seq "1"\n'], "targets": []}}
     path = tmp_path / "trained.toml"
     path.write_text(trained_toml(res), encoding="utf-8")
     assert load_params(path) == trained
+    training = read_params(path)[1]
+    assert (training.features, training.selector) == (res["features_name"], res["selector"])
+    assert training.test_sequences == ('seq "1"\n',)
     assert all(ln.startswith("#") for ln in path.read_text().split("[costs]")[0].splitlines()
                if ln)

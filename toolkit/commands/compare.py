@@ -20,10 +20,18 @@ def register(sub):
     p.add_argument("--out", help="output folder (default: reports/compare-YYYYmmdd-HHMMSS)")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config; -1: all)")
     add_params_argument(p)
-    p.add_argument("--seed", type=int, help="seed of the split and the statistics")
+    add_seed_arguments(p, "seed of the statistics (bootstrap resamples): run.seed")
     p.add_argument("--allow-own", action="store_true",
                    help="sanity check: let each test sequence's own frames be candidates")
     p.set_defaults(func=run)
+
+
+def add_seed_arguments(p, seed_help: str) -> None:
+    """``--split-seed`` (split.seed: which sequences are held out) and ``--seed`` (run.seed),
+    so that the statistics can be redrawn on the same split and the other way round."""
+    p.add_argument("--split-seed", type=int, metavar="N",
+                   help="seed of the held-out test sequences: split.seed")
+    p.add_argument("--seed", type=int, metavar="N", help=seed_help)
 
 
 def overrides_from_args(args) -> dict:
@@ -41,8 +49,31 @@ def overrides_from_args(args) -> dict:
         ov.setdefault("run", {})["jobs"] = args.jobs
     if getattr(args, "seed", None) is not None:
         ov.setdefault("run", {})["seed"] = args.seed
-        ov.setdefault("split", {})["seed"] = args.seed
+    if getattr(args, "split_seed", None) is not None:
+        ov.setdefault("split", {})["seed"] = args.split_seed
     return ov
+
+
+def check_params_file(training, cfg, source, db=None):
+    """Refuse a trained file whose training saw the comparison's test sequences; warn
+    when it was trained on another database or for another feature space. Returns the
+    database (opened here when a check needs it)."""
+    import warnings
+
+    from toolkit.evaluation.protocol import open_database, split_sequences
+    from toolkit.selection.params import check_training
+
+    if training is None:
+        return db
+    db = open_database(cfg) if db is None else db
+    sp = cfg["split"]
+    test = split_sequences(db, sp["test_fraction"], sp["seed"], sp["test_sequences"])
+    for w in check_training(training, database=db.content_hash,
+                            test_sequences=[db.sequence_names[o] for o in test],
+                            features={n: cfg["features"]["params"].get(n, {})
+                                      for n in cfg["features"]["names"]}, source=source):
+        warnings.warn(w, UserWarning, stacklevel=2)
+    return db
 
 
 def run(args):
@@ -53,14 +84,17 @@ def run(args):
     from toolkit.evaluation.compare import run_compare
     from toolkit.evaluation.results import write_results
     from toolkit.report.compare import render_report, terminal_table
-    from toolkit.selection.params import costs_table, load_params
+    from toolkit.selection.params import costs_table, read_params
 
     ov = overrides_from_args(args)
+    training = None
     if args.params:
-        ov["costs"] = costs_table(load_params(args.params))
+        params, training = read_params(args.params)
+        ov["costs"] = costs_table(params)
     cfg = load_config(args.config, ov)
+    db = check_params_file(training, cfg, args.params)
     out = Path(args.out or f"reports/compare-{time.strftime('%Y%m%d-%H%M%S')}")
-    res = run_compare(cfg, allow_own=args.allow_own)
+    res = run_compare(cfg, db=db, allow_own=args.allow_own)
     write_results(res, out)
     paths = render_report(res, out)
     print()

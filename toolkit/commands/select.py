@@ -67,18 +67,29 @@ def format_path(db, path, phones_per_run: int = 8) -> str:
 
 
 def run(args):
+    import warnings
+
     from toolkit.data.database import load_database
+    from toolkit.errors import ConfigError
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
     from toolkit.selection import synthesise
-    from toolkit.selection.params import load_params
+    from toolkit.selection.params import check_training, read_params
 
-    params = load_params(args.params)
+    params, training = read_params(args.params)
     if args.max_candidates is not None:
         params = params.replace(max_candidates=args.max_candidates)
     sel = get_selector(args.selector)()  # an unknown name fails before any work
     db = load_database(args.db)
     os_ = db.sequence_id(args.sequence)
+    try:
+        notes = check_training(training, database=db.content_hash,
+                               test_sequences=[db.sequence_names[os_]],
+                               features={args.features: {}}, source=args.params)
+    except ConfigError as e:  # a look at one sequence, not a measurement: say so, go on
+        notes = [f"{e}; the path below is not a held-out result"]
+    for note in notes:
+        warnings.warn(note, UserWarning, stacklevel=1)
     space = fit_feature_space(db, args.features, exclude_os=() if args.allow_own else (os_,))
     path = synthesise(db, space.features, os_, selector=sel, params=params,
                       allow_own=args.allow_own)

@@ -1,5 +1,7 @@
 """`toolkit train`: train the unit-selection weights on the speaker's recorded sequences."""
 
+from toolkit.commands.compare import add_seed_arguments
+
 ORDER = 55
 
 
@@ -17,7 +19,8 @@ def register(sub):
     p.add_argument("--out", help="output folder (default: reports/train-FEATURES-SELECTOR); "
                    "an interrupted run in the same folder resumes")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config)")
-    p.add_argument("--seed", type=int, help="seed of the split, targets and folds")
+    add_seed_arguments(p, "seed of the training targets, the folds, the further search and "
+                       "the statistics: run.seed")
     p.set_defaults(func=run)
 
 
@@ -42,11 +45,17 @@ def run(args):
     comp = res["test"]["comparison"]["lip"]
     print(f"\nchosen alpha_c/alpha_t = {res['chosen']['ratio']:.4g} "
           f"(default {res['default_params']['alpha_c'] / res['default_params']['alpha_t']:.4g})")
-    print(f"held-out lip-sync error ({res['objective']}): trained {comp['trained']['mean']:.4g} "
-          f"vs default {comp['default']['mean']:.4g}, paired Wilcoxon p = {comp['p']:.3g} "
+    print(f"held-out lip-sync error ({res['objective']}, the primary endpoint): trained "
+          f"{comp['trained']['mean']:.4g} vs default {comp['default']['mean']:.4g}, paired "
+          f"Wilcoxon p = {comp['p']:.3g} "
           f"({'significant' if comp['significant'] else 'not significant'}, n = {comp['n']})")
     sm = res["test"]["comparison"]["smooth"]
-    print(f"held-out smoothness: trained {sm['trained']['mean']:.4g} vs default "
-          f"{sm['default']['mean']:.4g}, p = {sm['p']:.3g}")
+    print(f"held-out smoothness |log p95 change ratio| (0: like the recording): trained "
+          f"{sm['trained']['mean']:.4g} vs default {sm['default']['mean']:.4g}, Holm-adjusted "
+          f"p = {sm['p_holm']:.3g}")
+    cv = res["cv_summary"]
+    if cv.get("n"):
+        print(f"cross-validated lip-sync error of the procedure ({cv['n']} training sequences): "
+              f"trained {cv['trained_lip']:.4g} vs default {cv['default_lip']:.4g}")
     print(f"wrote {out / 'trained.toml'}, {out / 'results.json'}, {paths['html']}, {paths['md']}")
     return 0

@@ -6,27 +6,40 @@ Protocol
 * The test sequences of the configured split (the same as ``toolkit compare``'s) take no
   part in training: they are excluded from the candidates and from the feature fit, and
   are used only for the final held-out comparison of trained and default parameters.
+  ``trained.toml`` records them, with the split's seed and fraction, the database's content
+  hash, the feature space and the selector, so ``compare --params`` can refuse a comparison
+  on sequences the training saw (:func:`toolkit.selection.params.check_training`).
 * Training targets are (up to ``train.max_targets``) training sequences; each is
   re-synthesised from its own alignment with its own frames excluded.
-* The best path depends only on ``r = alpha_c / alpha_t`` (``alpha_t`` is fixed to 1): ``r``
-  is searched on a log grid, then refined with a bounded derivative-free scalar search
-  (scipy's ``minimize_scalar``, method ``bounded``, in log r) around the best grid point: the
-  objective is piecewise constant, so gradients are useless.
+* The choice rule (:func:`choose_params`). The best path depends only on
+  ``r = alpha_c / alpha_t`` (``alpha_t`` is fixed to 1): ``r`` is searched on a log grid,
+  then refined with a bounded derivative-free scalar search (scipy's ``minimize_scalar``,
+  method ``bounded``, in log r) around the best grid point: the objective is piecewise
+  constant, so gradients are useless. Optionally ``train.search`` (beta1, beta2, p, n,
+  w_form) is then searched by a seeded random search of ``train.budget`` evaluations at the
+  chosen ratio. Last, the operating point is chosen among everything evaluated.
 * Objectives: the lip-sync error (``train.objective``: ``geometry`` = mean of the mouth
-  height and width RMSE in pixels, or ``pixel`` = pixel RMSE) and, with ``train.pareto``,
-  the smoothness: the 95th percentile of frame-to-frame pixel change relative to the
-  recording's own (1 = as smooth as the recording; visible jumps raise it).
+  height and width RMSE in pixels, or ``pixel`` = pixel RMSE) and the smoothness
+  ``|log(p95 change ratio)|`` (:func:`smoothness`): how far the 95th percentile of the
+  frame-to-frame pixel change is from the recording's, in either direction. Its optimum is
+  where the recording is (0), so a frozen mouth (ratio near 0) scores as badly as a jumpy
+  one and the Pareto front cannot be won by freezing.
 * Operating point: by default (``pareto = false``) the evaluated point with the lowest
   lip-sync error (ties broken by smoothness). With ``pareto = true`` (documented rule): each
   objective is normalised to 0..1 over the Pareto front, and the front point nearest the
   utopia point (0, 0) is chosen. The front is computed and reported either way.
 * Cross-validation: the training targets are split into ``train.folds`` sequence folds; for
-  each fold the grid ratio is chosen on the other folds and scored on this one, giving an
-  estimate of the trained error on sequences that took no part in choosing it.
-* Optionally ``train.search`` (beta1, beta2, p, n, w_form) is searched after the ratio, by a
-  seeded random search of ``train.budget`` evaluations at the chosen ratio.
-* Every evaluation is appended to ``evaluations.jsonl`` in the output folder as soon as it is
-  done; an interrupted training run resumes from it.
+  each fold the whole choice rule (grid, refinement, further search, operating point) runs
+  on the other folds, and its choice is scored on this fold, next to the default
+  parameters. The folds estimate the error of the training *procedure* on sequences that
+  took no part in choosing (trained on four fifths of the targets), not the error of the
+  one ratio finally chosen on all of them.
+* Held-out comparison of trained and default parameters on the test sequences: one primary
+  endpoint, the lip-sync error, tested at ``metrics.alpha`` (paired Wilcoxon); the other
+  metrics are secondary and Holm-adjusted together.
+* Every evaluation (a parameter set on some sequences) is appended to ``evaluations.jsonl``
+  in the output folder as soon as it is done, per sequence; an interrupted training run
+  resumes from it, and the folds reuse whatever the full rule already evaluated.
 """
 
 from __future__ import annotations
@@ -38,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit import __version__
 from toolkit.config import dumps
 from toolkit.errors import ConfigError
 from toolkit.evaluation.metrics import provided_inputs, select_metrics
@@ -55,7 +69,7 @@ from toolkit.evaluation.results import (
     metric_metadata,
     plugin_versions,
 )
-from toolkit.selection.params import costs_table, load_params
+from toolkit.selection.params import Training, costs_table, load_params
 
 #: Ranges of the optional further search (sampled uniformly; log-uniform for the betas).
 SEARCH_SPACE = {
@@ -66,8 +80,18 @@ SEARCH_SPACE = {
     "w_form": ("choice", ("bounded", "exponential")),
 }
 
+#: The primary endpoint of the trained-vs-default comparison, and the secondary metrics
+#: (Holm-adjusted together), in report order.
+PRIMARY = "lip"
+SECONDARY = ("smooth", "pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr",
+             "articulation_rmse", "jumps_per_s", "mean_run")
+
+#: Change ratios below this count as this (a frozen synthesis has ratio 0: |log| stays finite).
+RATIO_FLOOR = 1e-3
+
 
 def lip_sync_error(m: dict, objective: str) -> float:
+    """The lip-sync objective of one sequence's scores (``train.objective``)."""
     if objective == "geometry":
         return 0.5 * (m["height_rmse"] + m["width_rmse"])
     if objective == "pixel":
@@ -76,7 +100,13 @@ def lip_sync_error(m: dict, objective: str) -> float:
 
 
 def smoothness(m: dict) -> float:
-    return m.get("change_p95_ratio", float("nan"))
+    """``|log(change_p95_ratio)|``: 0 where the synthesis's 95th percentile frame-to-frame
+    change equals the recording's; larger both for jumps (ratio above 1) and for a frozen
+    mouth (ratio below 1, floored at :data:`RATIO_FLOOR`). NaN when it cannot be measured."""
+    r = m.get("change_p95_ratio")
+    if r is None or not np.isfinite(r):
+        return float("nan")
+    return float(abs(np.log(max(float(r), RATIO_FLOOR))))
 
 
 def pareto_front(points: np.ndarray) -> np.ndarray:
@@ -101,10 +131,11 @@ def operating_point(points: np.ndarray, front: np.ndarray) -> int:
 
 
 class Evaluator:
-    """Re-synthesises a fixed set of sequences for given cost parameters and scores them.
+    """Re-synthesises training sequences for given cost parameters and scores them.
 
-    Results are kept in memory and appended to ``store`` (JSON lines), keyed by the
-    parameters, so no parameter set is evaluated twice, even across interrupted runs.
+    Scores are kept per parameter set and sequence, in memory and appended to ``store``
+    (JSON lines), so no sequence is synthesised twice with the same parameters, across the
+    folds and across interrupted runs.
     """
 
     def __init__(self, db, space, targets_os, exclude_os, selector_name, selector_params,
@@ -118,9 +149,13 @@ class Evaluator:
         self.objective = objective
         self.jobs = jobs
         self.store = Path(store) if store else None
-        self.done: dict[str, dict] = {}
+        self.names = {o: db.sequence_names[o] for o in self.targets_os}
+        #: parameter key -> sequence name -> scores
+        self.done: dict[str, dict[str, dict]] = {}
+        self.tags: dict[str, str] = {}
         self._light = None
-        ident = json.dumps([db.content_hash, space.name, space.params, self.targets_os,
+        versions = plugin_versions([space.name], [selector_name])
+        ident = json.dumps([__version__, versions, db.content_hash, space.name, space.params,
                             self.exclude_os, selector_name, self.selector_params, objective],
                            sort_keys=True, default=str)
         self.ident = hashlib.sha256(ident.encode()).hexdigest()[:16]
@@ -131,54 +166,223 @@ class Evaluator:
                 except json.JSONDecodeError:
                     continue  # a line cut by an interruption
                 if rec.get("ident") == self.ident:
-                    self.done[rec["key"]] = rec
+                    self.done.setdefault(rec["key"], {}).update(rec["per_sequence"])
+                    self.tags.setdefault(rec["key"], rec.get("tag", ""))
 
     @staticmethod
     def key(params) -> str:
         return json.dumps(params.to_dict(), sort_keys=True)
 
-    def __call__(self, params, tag: str = "") -> dict:
+    def __len__(self) -> int:
+        """Sequences synthesised so far (over all parameter sets)."""
+        return sum(len(v) for v in self.done.values())
+
+    def __call__(self, params, tag: str = "", sequences=None) -> dict:
+        """Scores of ``params`` on ``sequences`` (os numbers; default all targets): per
+        sequence and their means (``lip``, ``smooth``, ``jumps_per_s``, ``mean_run``)."""
         from joblib import Parallel, delayed
 
+        seqs = self.targets_os if sequences is None else [int(o) for o in sequences]
         k = self.key(params)
-        if k in self.done:
-            return self.done[k]
-        if self._light is None:
-            self._light = light_database(self.db)
-        work = (delayed(select_one)(self._light, self.space.features, o,
-                                     self.exclude_os + [o], self.selector_name,
-                                     self.selector_params, params, False)
-                for o in self.targets_os)
-        outs = Parallel(n_jobs=self.jobs)(work)
-        per = {}
-        for o, out in zip(self.targets_os, outs):
-            if not out["ok"]:
-                raise RuntimeError(f"selection failed on {self.db.sequence_names[o]}: {out['error']}")
-            m = score_path(self.db, self.space.features, o, out["indices"], out["seconds"])
-            per[self.db.sequence_names[o]] = {"lip": lip_sync_error(m, self.objective),
-                                              "smooth": smoothness(m),
-                                              "jumps_per_s": m["jumps_per_s"],
-                                              "mean_run": m["mean_run"]}
-        rec = {"ident": self.ident, "key": k, "tag": tag, "params": params.to_dict(),
-               "per_sequence": per,
-               "lip": float(np.mean([v["lip"] for v in per.values()])),
-               "smooth": float(np.nanmean([v["smooth"] for v in per.values()]))}
-        self.done[k] = rec
-        if self.store:
-            self.store.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.store, "a", encoding="utf-8") as f:
-                f.write(json.dumps(rec) + "\n")
+        have = self.done.setdefault(k, {})
+        self.tags.setdefault(k, tag)
+        todo = [o for o in seqs if self.names[o] not in have]
+        if todo:
+            if self._light is None:
+                self._light = light_database(self.db)
+            work = (delayed(select_one)(self._light, self.space.features, o,
+                                         self.exclude_os + [o], self.selector_name,
+                                         self.selector_params, params, False)
+                    for o in todo)
+            outs = Parallel(n_jobs=self.jobs)(work)
+            fresh = {}
+            for o, out in zip(todo, outs):
+                if not out["ok"]:
+                    raise RuntimeError(f"selection failed on {self.names[o]}: {out['error']}")
+                m = score_path(self.db, self.space.features, o, out["indices"], out["seconds"])
+                fresh[self.names[o]] = {"lip": lip_sync_error(m, self.objective),
+                                        "smooth": smoothness(m),
+                                        "jumps_per_s": m["jumps_per_s"],
+                                        "mean_run": m["mean_run"]}
+            have.update(fresh)
+            if self.store:
+                self._append({"ident": self.ident, "key": k, "tag": tag,
+                              "params": params.to_dict(), "per_sequence": fresh})
+        per = {self.names[o]: have[self.names[o]] for o in seqs}
+        rec = {"key": k, "tag": self.tags[k], "params": params.to_dict(), "per_sequence": per}
+        for name in ("lip", "smooth", "jumps_per_s", "mean_run"):
+            vals = np.array([v[name] for v in per.values()], float)
+            rec[name] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
         return rec
+
+
+    def _append(self, rec: dict) -> None:
+        self.store.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.store, "ab") as f:
+            # a line cut by an interruption is ended first, so this record stays readable
+            cut = f.tell() > 0 and self.store.read_bytes()[-1:] != b"\n"
+            f.write((("\n" if cut else "") + json.dumps(rec) + "\n").encode("utf-8"))
+
+
+def grid_ratios(tc: dict) -> np.ndarray:
+    """The log grid of ``alpha_c / alpha_t`` of a ``[train]`` table."""
+    return np.logspace(np.log10(tc["ratio_min"]), np.log10(tc["ratio_max"]), tc["grid_points"])
+
+
+def choose_params(ev: Evaluator, sequences, base, tc: dict, seed: int, progress=None,
+                  what: str = "") -> dict:
+    """The whole choice rule on ``sequences``: grid, refinement, further search, operating
+    point.
+
+    Parameters
+    ----------
+    ev : Evaluator
+    sequences : list of int
+        The sequences (os numbers) whose mean objectives decide.
+    base : CostParams
+        Everything not searched.
+    tc : dict
+        The ``[train]`` table.
+    seed : int
+        Seed of the further search.
+
+    Returns
+    -------
+    dict
+        ``chosen`` (the record of the chosen parameters), ``evaluated`` (every record, in
+        order: grid, refinement, search) and ``grid``.
+    """
+    from scipy.optimize import minimize_scalar
+
+    from toolkit.progress import progress as bar
+
+    ratios = grid_ratios(tc)
+    grid = [ev(base.replace(alpha_t=1.0, alpha_c=float(r)), "grid", sequences)
+            for r in bar(ratios, desc=f"ratio grid{what}", unit="pt", show=progress)]
+    best_i = int(np.argmin(np.nan_to_num([g["lip"] for g in grid], nan=np.inf)))
+
+    # derivative-free refinement in log r around the best grid point
+    step = np.log10(ratios[1] / ratios[0])
+    lo = np.log10(ratios[best_i - 1]) if best_i > 0 else np.log10(ratios[0]) - step
+    hi = np.log10(ratios[best_i + 1]) if best_i < len(ratios) - 1 \
+        else np.log10(ratios[-1]) + step
+    refined = []
+    if tc["refine_evals"] > 0:
+        def f(lr):
+            rec = ev(base.replace(alpha_t=1.0, alpha_c=float(10 ** lr)), "refine", sequences)
+            refined.append(rec)
+            return rec["lip"]
+        minimize_scalar(f, bounds=(lo, hi), method="bounded",
+                        options={"maxiter": int(tc["refine_evals"]), "xatol": 1e-3})
+
+    evaluated = grid + refined
+    chosen = _choose(evaluated, tc["pareto"])
+    if tc["search"] and tc["budget"] > 0:
+        srng = np.random.default_rng(seed + 1)
+        start = chosen
+        extra = []
+        for _ in bar(range(int(tc["budget"])), desc=f"further search{what}", unit="eval",
+                     show=progress):
+            kw = {}
+            for name in tc["search"]:
+                kind, *spec = SEARCH_SPACE[name]
+                if kind == "log":
+                    kw[name] = float(np.exp(srng.uniform(np.log(spec[0]), np.log(spec[1]))))
+                elif kind == "int":
+                    kw[name] = int(srng.integers(spec[0], spec[1] + 1))
+                else:
+                    kw[name] = str(spec[0][srng.integers(len(spec[0]))])
+            extra.append(ev(base.replace(**{**start["params"], **kw}), "search", sequences))
+        evaluated = evaluated + extra
+        chosen = _choose(evaluated, tc["pareto"])
+    return {"chosen": chosen, "evaluated": evaluated, "grid": grid}
+
+
+def cross_validate(ev: Evaluator, targets, fold_of: dict, base, tc: dict, seed: int,
+                   progress=None) -> tuple[list, dict]:
+    """The choice rule run inside each sequence fold and scored on the fold it left out.
+
+    Returns
+    -------
+    folds : list of dict
+        Per fold: ``chosen_ratio`` (and ``chosen_params``), the mean lip-sync error and
+        smoothness of the trained and the default parameters on the fold's sequences,
+        ``sequences`` and ``evaluations`` (how many parameter sets the rule tried).
+    summary : dict
+        Over every target, each scored by the rule that did not see it: mean ``trained_lip``
+        and ``default_lip`` (and smoothness), ``n`` sequences and a paired Wilcoxon ``p``.
+    """
+    from toolkit.evaluation.stats import paired_wilcoxon
+
+    names = ev.names
+    folds, per_tr, per_def = [], {}, {}
+    for fi in sorted(set(fold_of.values())):
+        inner = [o for o in targets if fold_of[o] != fi]
+        outer = [o for o in targets if fold_of[o] == fi]
+        if not inner or not outer:
+            continue
+        rule = choose_params(ev, inner, base, tc, seed, progress,
+                             what=f" (fold {fi + 1})")
+        p = base.replace(**rule["chosen"]["params"])
+        tr = ev(p, "cv", outer)
+        de = ev(base, "default", outer)
+        per_tr.update({s: v for s, v in tr["per_sequence"].items()})
+        per_def.update({s: v for s, v in de["per_sequence"].items()})
+        folds.append({"fold": fi, "chosen_ratio": p.alpha_c / p.alpha_t,
+                      "chosen_params": p.to_dict(),
+                      "trained_lip": tr["lip"], "default_lip": de["lip"],
+                      "trained_smooth": tr["smooth"], "default_smooth": de["smooth"],
+                      "sequences": [names[o] for o in outer],
+                      "evaluations": len(rule["evaluated"])})
+    seqs = sorted(per_tr)
+    summary = {"n": len(seqs)}
+    for m in ("lip", "smooth"):
+        a = np.array([per_tr[s][m] for s in seqs], float)
+        b = np.array([per_def[s][m] for s in seqs], float)
+        summary[f"trained_{m}"] = float(np.nanmean(a)) if len(a) else float("nan")
+        summary[f"default_{m}"] = float(np.nanmean(b)) if len(b) else float("nan")
+        summary[f"p_{m}"] = paired_wilcoxon(a, b)[1]
+    return folds, summary
+
+
+def compare_trained_with_default(test: dict, n_boot: int, alpha: float, seed: int) -> dict:
+    """Trained against default parameters on the held-out test sequences, per metric.
+
+    The lip-sync error is the primary endpoint, tested at ``alpha`` as it is; the other
+    metrics (:data:`SECONDARY`) are Holm-adjusted together. Each entry has the means with
+    95% intervals, ``n``, ``p``, ``p_holm`` (= ``p`` for the primary endpoint), ``role``
+    and ``significant`` (from ``p_holm``).
+    """
+    from toolkit.evaluation.stats import bootstrap_ci, holm, paired_wilcoxon
+
+    seqs = sorted(test["trained"])
+    comparison = {}
+    for metric in (PRIMARY,) + SECONDARY:
+        if not seqs or metric not in test["trained"][seqs[0]]:
+            continue
+        a = [test["trained"][s][metric] for s in seqs]
+        b = [test["default"][s][metric] for s in seqs]
+        _, pval, n = paired_wilcoxon(a, b)
+        ma, la, ha, _ = bootstrap_ci(a, n_boot, seed=seed)
+        mb, lb, hb, _ = bootstrap_ci(b, n_boot, seed=seed)
+        comparison[metric] = {"trained": {"mean": ma, "ci_low": la, "ci_high": ha},
+                              "default": {"mean": mb, "ci_low": lb, "ci_high": hb},
+                              "p": pval, "n": n,
+                              "role": "primary" if metric == PRIMARY else "secondary"}
+    second = [m for m in comparison if m != PRIMARY]
+    adjusted = dict(zip(second, holm([comparison[m]["p"] for m in second])))
+    for m, c in comparison.items():
+        c["p_holm"] = c["p"] if m == PRIMARY else float(adjusted[m])
+        c["significant"] = bool(np.isfinite(c["p_holm"]) and c["p_holm"] < alpha)
+    return comparison
 
 
 def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=None,
               jobs=None, progress=None, log=print) -> dict:
     """Train the cost parameters; returns the results dictionary (kind ``train``)."""
-    from scipy.optimize import minimize_scalar
+    from joblib import Parallel, delayed
 
-    from toolkit.evaluation.stats import bootstrap_ci, paired_wilcoxon
     from toolkit.features import fit_feature_space
-    from toolkit.progress import progress as bar
     from toolkit.registry import get_feature_extractor, get_selector
 
     t_start = time.perf_counter()
@@ -197,14 +401,15 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     lip_name = tc["objective"]
     lip_sync_error({"height_rmse": 0, "width_rmse": 0, "pixel_rmse": 0}, lip_name)
     jobs = cfg["run"]["jobs"] if jobs is None else jobs
+    seed = cfg["run"]["seed"]
     out_dir = Path(out_dir)
     base = load_params(cfg["costs"])
     if db is None:
         db = open_database(cfg)
-    test_os = split_sequences(db, cfg["split"]["test_fraction"], cfg["split"]["seed"],
-                              cfg["split"]["test_sequences"])
+    sp = cfg["split"]
+    test_os = split_sequences(db, sp["test_fraction"], sp["seed"], sp["test_sequences"])
     train_os = [o for o in range(db.n_sequences) if o not in set(test_os)]
-    rng = np.random.default_rng(cfg["run"]["seed"])
+    rng = np.random.default_rng(seed)
     k = tc["max_targets"] or len(train_os)
     targets = sorted(int(o) for o in rng.choice(train_os, size=min(k, len(train_os)),
                                                 replace=False))
@@ -220,83 +425,23 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     ev = Evaluator(db, space, targets, test_os, selector_name, sel_params, lip_name, jobs,
                    store=out_dir / "evaluations.jsonl")
     if ev.done:
-        log(f"  resuming: {len(ev.done)} evaluations already done in {ev.store}")
+        log(f"  resuming: {len(ev)} sequence evaluations already done in {ev.store}")
 
-    # 1. log grid of the ratio
-    ratios = np.logspace(np.log10(tc["ratio_min"]), np.log10(tc["ratio_max"]), tc["grid_points"])
-    grid = []
-    for r in bar(ratios, desc="ratio grid", unit="pt", show=progress):
-        grid.append(ev(base.replace(alpha_t=1.0, alpha_c=float(r)), tag="grid"))
-    lips = np.array([g["lip"] for g in grid])
-    best_i = int(np.argmin(lips))
-
-    # 2. derivative-free refinement in log r around the best grid point
-    step = np.log10(ratios[1] / ratios[0])
-    lo = np.log10(ratios[max(best_i - 1, 0)]) if best_i > 0 else np.log10(ratios[0]) - step
-    hi = np.log10(ratios[min(best_i + 1, len(ratios) - 1)]) if best_i < len(ratios) - 1 \
-        else np.log10(ratios[-1]) + step
-    refined = []
-    if tc["refine_evals"] > 0:
-        def f(lr):
-            rec = ev(base.replace(alpha_t=1.0, alpha_c=float(10 ** lr)), tag="refine")
-            refined.append(rec)
-            return rec["lip"]
-        minimize_scalar(f, bounds=(lo, hi), method="bounded",
-                        options={"maxiter": int(tc["refine_evals"]), "xatol": 1e-3})
-
-    # 3. cross-validated estimate over sequence folds (grid points only)
-    cv = []
-    names = {o: db.sequence_names[o] for o in targets}
-    for fi in range(folds):
-        inner = [names[o] for o in targets if fold_of[o] != fi]
-        outer = [names[o] for o in targets if fold_of[o] == fi]
-        if not inner or not outer:
-            continue
-        inner_err = [np.mean([g["per_sequence"][s]["lip"] for s in inner]) for g in grid]
-        j = int(np.argmin(inner_err))
-        default_j = int(np.argmin(np.abs(np.log(ratios / (base.alpha_c / base.alpha_t)))))
-        cv.append({"fold": fi, "chosen_ratio": float(ratios[j]),
-                   "trained_lip": float(np.mean([grid[j]["per_sequence"][s]["lip"] for s in outer])),
-                   "default_grid_ratio": float(ratios[default_j]),
-                   "default_lip": float(np.mean([grid[default_j]["per_sequence"][s]["lip"]
-                                                for s in outer])),
-                   "sequences": outer})
-
-    # 4. choose the operating point (ratio), then the optional further search
-    evaluated = grid + refined
-    chosen = _choose(evaluated, tc["pareto"])
-    extra = []
-    if tc["search"] and tc["budget"] > 0:
-        srng = np.random.default_rng(cfg["run"]["seed"] + 1)
-        start = chosen
-        for _ in bar(range(int(tc["budget"])), desc="further search", unit="eval",
-                     show=progress):
-            kw = {}
-            for name in tc["search"]:
-                kind, *spec = SEARCH_SPACE[name]
-                if kind == "log":
-                    kw[name] = float(np.exp(srng.uniform(np.log(spec[0]), np.log(spec[1]))))
-                elif kind == "int":
-                    kw[name] = int(srng.integers(spec[0], spec[1] + 1))
-                else:
-                    kw[name] = str(spec[0][srng.integers(len(spec[0]))])
-            p = base.replace(**{**start["params"], **kw})
-            extra.append(ev(p, tag="search"))
-        evaluated = evaluated + extra
-        chosen = _choose(evaluated, tc["pareto"])
+    # 1. the choice rule on all training targets
+    rule = choose_params(ev, targets, base, tc, seed, progress)
+    chosen, evaluated = rule["chosen"], rule["evaluated"]
     pts = np.array([[e["lip"], e["smooth"]] for e in evaluated])
     front = pareto_front(np.nan_to_num(pts, nan=np.inf)).tolist()
     trained = base.replace(**chosen["params"])
 
-    # 5. held-out test sequences: trained against default parameters
+    # 2. cross-validated estimate of the procedure: the same rule inside every fold
+    cv, cv_summary = cross_validate(ev, targets, fold_of, base, tc, seed, progress)
+
+    # 3. held-out test sequences: trained against default parameters
     light = light_database(db)
     test = {"trained": {}, "default": {}}
-    work = []
-    for label, p in (("trained", trained), ("default", base)):
-        for o in test_os:
-            work.append((label, o, p))
-    from joblib import Parallel, delayed
-
+    work = [(label, o, p) for label, p in (("trained", trained), ("default", base))
+            for o in test_os]
     outs = Parallel(n_jobs=jobs)(delayed(select_one)(light, space.features, o, test_os,
                                                       selector_name, sel_params, p, False)
                                  for label, o, p in work)
@@ -307,25 +452,13 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
         m["lip"] = lip_sync_error(m, lip_name)
         m["smooth"] = smoothness(m)
         test[label][db.sequence_names[o]] = m
-    comparison = {}
-    seqs = sorted(test["trained"])
-    for metric in ("lip", "smooth", "pixel_rmse", "ssim", "height_rmse", "width_rmse",
-                   "height_corr", "articulation_rmse", "jumps_per_s", "mean_run"):
-        if metric not in test["trained"][seqs[0]]:
-            continue
-        a = [test["trained"][s][metric] for s in seqs]
-        b = [test["default"][s][metric] for s in seqs]
-        stat, pval, n = paired_wilcoxon(a, b)
-        ma, la, ha, _ = bootstrap_ci(a, cfg["metrics"]["bootstrap"], seed=cfg["run"]["seed"])
-        mb, lb, hb, _ = bootstrap_ci(b, cfg["metrics"]["bootstrap"], seed=cfg["run"]["seed"])
-        comparison[metric] = {"trained": {"mean": ma, "ci_low": la, "ci_high": ha},
-                              "default": {"mean": mb, "ci_low": lb, "ci_high": hb},
-                              "p": pval, "n": n,
-                              "significant": bool(np.isfinite(pval) and pval < cfg["metrics"]["alpha"])}
+    comparison = compare_trained_with_default(test, cfg["metrics"]["bootstrap"],
+                                              cfg["metrics"]["alpha"], seed)
 
     return {
         "schema": RESULTS_SCHEMA, "schema_version": RESULTS_VERSION, "kind": "train",
-        "config": cfg, "features_name": feature_name, "selector": selector_name,
+        "config": cfg, "features_name": feature_name, "feature_params": dict(fparams),
+        "selector": selector_name,
         "environment": environment(),
         "plugins": plugin_versions([feature_name], [selector_name]),
         "metrics": metric_metadata(select_metrics((), provided_inputs(db))),
@@ -333,18 +466,25 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
                    "sequences": db.n_sequences, "fps": db.fps, "synthetic": db.synthetic,
                    "provenance": db.provenance},
         "split": {"test": [db.sequence_names[o] for o in test_os],
-                  "targets": [db.sequence_names[o] for o in targets]},
+                  "targets": [db.sequence_names[o] for o in targets],
+                  "seed": sp["seed"], "test_fraction": sp["test_fraction"],
+                  "named": bool(sp["test_sequences"])},
         "objective": lip_name, "pareto": tc["pareto"],
+        "smoothness": "abs_log_change_p95_ratio",
         "default_params": base.to_dict(), "trained_params": trained.to_dict(),
         "chosen": {"ratio": trained.alpha_c / trained.alpha_t, "lip": chosen["lip"],
                    "smooth": chosen["smooth"], "tag": chosen["tag"]},
-        "evaluations": [{"params": e["params"], "ratio": e["params"]["alpha_c"] / e["params"]["alpha_t"],
-                         "lip": e["lip"], "smooth": e["smooth"], "tag": e["tag"],
+        "evaluations": [{"params": e["params"],
+                         "ratio": e["params"]["alpha_c"] / e["params"]["alpha_t"],
+                         "lip": e["lip"], "smooth": e["smooth"],
+                         "jumps_per_s": e["jumps_per_s"], "mean_run": e["mean_run"],
+                         "tag": e["tag"],
                          "lip_per_sequence": {s: v["lip"] for s, v in e["per_sequence"].items()}}
                         for e in evaluated],
         "pareto_front": front,
         "cv": cv,
-        "test": {"per_sequence": test, "comparison": comparison},
+        "cv_summary": cv_summary,
+        "test": {"per_sequence": test, "comparison": comparison, "primary": PRIMARY},
         "wall_seconds": time.perf_counter() - t_start,
     }
 
@@ -359,8 +499,20 @@ def _choose(evaluated, pareto: bool) -> dict:
     return evaluated[operating_point(pts, front)]
 
 
+def training_record(res: dict) -> Training:
+    """What a training run's parameters were trained with (``trained.toml``'s
+    ``[training]`` table)."""
+    return Training(database=res["corpus"]["content_hash"], features=res["features_name"],
+                    feature_params=res.get("feature_params", {}), selector=res["selector"],
+                    split_seed=res["split"]["seed"],
+                    test_fraction=res["split"]["test_fraction"],
+                    test_sequences=tuple(res["split"]["test"]),
+                    targets=tuple(res["split"]["targets"]))
+
+
 def trained_toml(res: dict) -> str:
-    """The trained parameters as a TOML file that every command's ``--params`` accepts."""
+    """The trained parameters as a TOML file that every command's ``--params`` accepts,
+    with a ``[training]`` table saying what they were trained with."""
     def comment(text):  # one comment line, whatever the names hold
         return "# " + " ".join(str(text).split())
 
@@ -368,11 +520,11 @@ def trained_toml(res: dict) -> str:
         comment("Trained unit-selection parameters (toolkit train)."),
         comment(f"features = {res['features_name']}, selector = {res['selector']}, "
                 f"objective = {res['objective']}, pareto = {res['pareto']}"),
-        comment(f"corpus content hash = {res['corpus']['content_hash']}"),
         comment(f"chosen ratio alpha_c / alpha_t = {res['chosen']['ratio']:.6g}"),
         comment("Use: toolkit compare --params trained.toml / toolkit animate --params "
-                "trained.toml / toolkit select --params trained.toml"),
+                "trained.toml / toolkit select --params trained.toml. compare refuses test "
+                "sequences that [training] shows were used in training."),
         "",
     ]
     costs = costs_table(load_params(res["trained_params"]))
-    return "\n".join(head) + dumps({"costs": costs})
+    return "\n".join(head) + dumps({"costs": costs, "training": training_record(res).table()})

@@ -1,7 +1,9 @@
 """Reports of a training run (``toolkit train``), rendered from its results file alone.
 
 Metric labels are the results' own (``results["metrics"]``); the two objectives are named
-after the objective and the smoothness metric they are.
+after the objective and the smoothness measure they are. The report says which smoothness
+objective was used and why, what the cross-validation folds estimate, and which endpoint of
+the trained-vs-default comparison is primary.
 """
 
 from __future__ import annotations
@@ -20,9 +22,49 @@ def label(res, metric: str) -> str:
     if metric == "lip":
         return f"lip-sync error ({res['objective']})"
     if metric == "smooth":
-        return "smoothness: " + label(res, "change_p95_ratio")
+        return f"smoothness: |log {label(res, 'change_p95_ratio')}|"
     meta = (res.get("metrics") or {}).get(metric)
     return meta["label"] if meta else metric
+
+
+def objective_text(res) -> list[str]:
+    """Which objectives training used, and why the smoothness one cannot be won by freezing."""
+    pareto = ("both are objectives: the operating point is the Pareto front's point nearest "
+              "the utopia point after normalising each over the front" if res["pareto"] else
+              "the operating point is the lowest lip-sync error (ties: the smoother); the "
+              "Pareto front is shown, not used")
+    return [f"Lip-sync objective: {label(res, 'lip')}; smoothness objective: "
+            f"{label(res, 'smooth')}, 0 where the synthesis's 95th percentile frame change "
+            "equals its recording's. Its optimum is the recording itself: a frozen mouth "
+            "(ratio near 0) scores as badly as a jumpy one (ratio above 1), so the Pareto "
+            f"front cannot be won by freezing. {pareto[0].upper()}{pareto[1:]}."]
+
+
+def cv_text(res) -> list[str]:
+    """What the cross-validation folds estimate."""
+    s = res.get("cv_summary") or {}
+    out = [f"Each fold runs the whole choice rule (grid, refinement, further search, "
+           f"operating point) on the other folds' training sequences and scores its choice "
+           f"on this fold's, which took no part in choosing. The folds estimate the lip-sync "
+           f"error of the training procedure on new sequences of this speaker (trained on "
+           f"{len(res['cv']) - 1} of {len(res['cv'])} folds), not the error of the one ratio "
+           f"finally chosen on all training sequences; the default parameters are scored on "
+           f"the same sequences."]
+    if s.get("n"):
+        out.append(f"Over all {s['n']} training sequences, each scored by a rule that did not "
+                   f"see it: trained {fmt(s['trained_lip'])} against default "
+                   f"{fmt(s['default_lip'])} (paired Wilcoxon p = {fmt(s['p_lip'])}); "
+                   f"smoothness {fmt(s['trained_smooth'])} against "
+                   f"{fmt(s['default_smooth'])} (p = {fmt(s['p_smooth'])}).")
+    return out
+
+
+def test_text(res) -> list[str]:
+    """Which endpoint is primary."""
+    return [f"Primary endpoint: {label(res, 'lip')}, tested alone (paired Wilcoxon over the "
+            f"test sequences, alpha = {fmt(res['config']['metrics']['alpha'])}). The other "
+            "metrics are secondary: their p-values are Holm-adjusted together, and "
+            "'significant' uses the adjusted value."]
 
 
 def figures(res) -> dict:
@@ -51,7 +93,7 @@ def figures(res) -> dict:
     ax.set_ylabel("lip-sync error", color="#4c72b0")
     ax2 = ax.twinx()
     ax2.plot(r[sel][order], sm[sel][order], "s--", color="#dd8452", label=label(res, "smooth"))
-    ax2.set_ylabel("smoothness (lower is smoother)", color="#dd8452")
+    ax2.set_ylabel("smoothness |log change ratio| (0: like the recording)", color="#dd8452")
     ax.axvline(res["chosen"]["ratio"], color="black", ls=":", label="chosen")
     d = res["default_params"]
     ax.axvline(d["alpha_c"] / d["alpha_t"], color="grey", ls="--", lw=0.8, label="default")
@@ -105,21 +147,32 @@ def _tables(res):
     comp = res["test"]["comparison"]
     rows = []
     for m, c in comp.items():
-        rows.append([label(res, m), f"{fmt(c['trained']['mean'])} [{fmt(c['trained']['ci_low'])}, "
-                        f"{fmt(c['trained']['ci_high'])}]",
+        role = c.get("role", "primary" if m == "lip" else "secondary")
+        rows.append([label(res, m), role,
+                     f"{fmt(c['trained']['mean'])} [{fmt(c['trained']['ci_low'])}, "
+                     f"{fmt(c['trained']['ci_high'])}]",
                      f"{fmt(c['default']['mean'])} [{fmt(c['default']['ci_low'])}, "
                      f"{fmt(c['default']['ci_high'])}]",
-                     c["n"], fmt(c["p"]), "yes" if c["significant"] else "no"])
+                     c["n"], fmt(c["p"]), fmt(c.get("p_holm", c["p"])) if role != "primary"
+                     else "(not adjusted)", "yes" if c["significant"] else "no"])
     cv = [[c["fold"], fmt(c["chosen_ratio"]), fmt(c["trained_lip"]), fmt(c["default_lip"]),
-           len(c["sequences"])] for c in res["cv"]]
+           fmt(c.get("trained_smooth")), fmt(c.get("default_smooth")), len(c["sequences"]),
+           c.get("evaluations", "")] for c in res["cv"]]
     params = [[k, fmt(res["default_params"][k]), fmt(res["trained_params"][k])]
               for k in res["trained_params"]]
-    return rows, cv, params
+    grid = [[fmt(e["ratio"]), fmt(e["lip"]), fmt(e["smooth"]), fmt(e.get("jumps_per_s")),
+             fmt(e.get("mean_run"))]
+            for e in sorted((e for e in res["evaluations"] if e["tag"] == "grid"),
+                            key=lambda e: e["ratio"])]
+    return rows, cv, params, grid
 
 
-HEAD_TEST = ["metric", "trained mean [95% CI]", "default mean [95% CI]", "n", "p (Wilcoxon)",
-             "significant"]
-HEAD_CV = ["fold", "chosen ratio", "trained error", "default error", "sequences"]
+HEAD_TEST = ["metric", "endpoint", "trained mean [95% CI]", "default mean [95% CI]", "n",
+             "p (Wilcoxon)", "p (Holm)", "significant"]
+HEAD_CV = ["fold", "chosen ratio", "trained error", "default error", "trained smoothness",
+           "default smoothness", "sequences", "evaluations"]
+HEAD_GRID = ["alpha_c / alpha_t", "lip-sync error", "smoothness", "jumps per second",
+             "mean run (frames)"]
 
 
 def _intro(res):
@@ -142,24 +195,33 @@ def render_train_report(res: dict, out_dir) -> dict:
     figs = figures(res)
     for name, (png, _) in figs.items():
         write_bytes_atomic(out / "figures" / f"train-{name}.png", png)
-    rows, cv, params = _tables(res)
-    md = ["# Training report", ""] + [f"- {x}" for x in _intro(res)] + [""]
-    md += ["## Held-out test sequences: trained against default parameters", "",
-           md_table(HEAD_TEST, rows), ""]
+    rows, cv, params, grid = _tables(res)
+    md = ["# Training report", ""] + [f"- {x}" for x in _intro(res) + objective_text(res)] + [""]
+    md += ["## Held-out test sequences: trained against default parameters", ""]
+    md += test_text(res) + ["", md_table(HEAD_TEST, rows), ""]
     md += ["## Parameters", "", md_table(["parameter", "default", "trained"], params), ""]
-    md += ["## Cross-validation over sequence folds (grid ratios)", "", md_table(HEAD_CV, cv), ""]
+    md += ["## Cross-validation over sequence folds (the whole choice rule)", ""]
+    md += cv_text(res) + ["", md_table(HEAD_CV, cv), ""]
+    md += ["## The ratio grid on the training sequences", "", md_table(HEAD_GRID, grid), ""]
     for name, (_, cap) in figs.items():
         md += [f"![{cap}](figures/train-{name}.png)", "", cap, ""]
     md += ["## Reproduction", "", "```json", json.dumps({"config": res["config"],
            "environment": res["environment"]}, indent=1), "```", ""]
     write_text_atomic(out / "report.md", "\n".join(md))
     e = html.escape
+
+    def paras(lines):
+        return "".join(f"<p>{e(x)}</p>" for x in lines)
+
     body = ["<h1>Training report</h1>",
-            "<ul>" + "".join(f"<li>{e(x).replace('`', '')}</li>" for x in _intro(res)) + "</ul>",
+            "<ul>" + "".join(f"<li>{e(x).replace('`', '')}</li>"
+                             for x in _intro(res) + objective_text(res)) + "</ul>",
             "<h2>Held-out test sequences: trained against default parameters</h2>",
-            html_table(HEAD_TEST, rows), "<h2>Parameters</h2>",
+            paras(test_text(res)), html_table(HEAD_TEST, rows), "<h2>Parameters</h2>",
             html_table(["parameter", "default", "trained"], params),
-            "<h2>Cross-validation over sequence folds (grid ratios)</h2>", html_table(HEAD_CV, cv)]
+            "<h2>Cross-validation over sequence folds (the whole choice rule)</h2>",
+            paras(cv_text(res)), html_table(HEAD_CV, cv),
+            "<h2>The ratio grid on the training sequences</h2>", html_table(HEAD_GRID, grid)]
     for name, (png, cap) in figs.items():
         body.append(f'<figure><img alt="{name}" src="data:image/png;base64,'
                     f'{base64.b64encode(png).decode()}"><figcaption>{e(cap)}</figcaption></figure>')
