@@ -132,5 +132,5 @@ def test_train_report_labels_come_from_the_results():
     assert train_report.label(res, "pixel_rmse") == "pixel RMSE (0-255)"
     assert train_report.label(res, "lip") == "lip-sync error (geometry)"
     assert train_report.label(res, "smooth") == \
-        "smoothness: 95th pct frame change / recording's"
+        "smoothness: |log(95th pct frame change / recording's)|"
     assert train_report.label({"objective": "pixel"}, "ssim") == "ssim"

@@ -22,7 +22,7 @@ def label(res, metric: str) -> str:
     if metric == "lip":
         return f"lip-sync error ({res['objective']})"
     if metric == "smooth":
-        return f"smoothness: |log {label(res, 'change_p95_ratio')}|"
+        return f"smoothness: |log({label(res, 'change_p95_ratio')})|"
     meta = (res.get("metrics") or {}).get(metric)
     return meta["label"] if meta else metric
 

@@ -142,7 +142,8 @@ class Lattice:
         cc : ndarray of shape (K or L_{i-1}, L_i)
             ``alpha_c * (g + f)`` (``g + f`` with ``weighted=False``), in ``dtype``.
         g, f : ndarray of the same shape
-            Raw; only with ``parts=True``.
+            Raw (``f`` as charged: 0 on a free natural continuation); only with
+            ``parts=True``.
         """
         self._check_step(i)
         A = self.candidates(i - 1)

@@ -35,7 +35,8 @@ class Path:
     indices : ndarray of shape (T,), int
         Selected sample index per target frame.
     tc, g, f, cc : ndarray of shape (T,)
-        Raw per-step target cost, continuity cost, feature distance and ``cc = g + f``
+        Raw per-step target cost, continuity cost, charged feature distance (0 on a free
+        natural continuation) and ``cc = g + f``
         (``g[0] = f[0] = cc[0] = 0``: the first frame has no predecessor).
     total : float
         The objective ``alpha_t * sum(tc) + alpha_c * sum(cc)``.
