@@ -165,3 +165,21 @@ def test_split_seed_and_statistics_seed_are_two_options(command):
     assert seeds("--split-seed", "3") == {"split": {"seed": 3}}
     assert seeds("--split-seed", "3", "--seed", "7") == {"split": {"seed": 3},
                                                           "run": {"seed": 7}}
+
+
+def test_select_warns_when_its_sequence_was_used_in_training(tmp_path, small_corpus_path,
+                                                             capsys):
+    from toolkit.data.database import load_database
+
+    db = load_database(small_corpus_path)
+    t = _trained_for(db, 0.25, features="pca")
+    seen = next(n for n in db.sequence_names if n not in t.test_sequences)
+    path = _write(tmp_path, t.table())
+    with pytest.warns(UserWarning, match=rf"\({seen}; .*not a held-out result"):
+        assert main(["select", "--db", str(small_corpus_path), "--sequence", seen,
+                     "--features", "pca", "--params", str(path)]) == 0
+    assert seen in capsys.readouterr().out
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a sequence the training held out: nothing to say
+        assert main(["select", "--db", str(small_corpus_path), "--sequence",
+                     t.test_sequences[0], "--features", "pca", "--params", str(path)]) == 0
