@@ -1,6 +1,6 @@
 """The built-in metrics: one plugin per score, in spaces that do not depend on the feature
-space under test (pixels, SSIM, mouth geometry, true articulation, smoothness against the
-recording), plus the source's feature-space distance (not comparable across feature spaces)
+space under test (pixels, SSIM, mouth geometry, mouth landmarks, true articulation,
+smoothness against the recording), plus the source's feature-space distance (not comparable across feature spaces)
 and the selection's timings.
 
 Registered in ``toolkit.metrics`` through pyproject.toml and built from the public helpers
@@ -15,6 +15,8 @@ from toolkit.evaluation.metrics import (
     Metric,
     change_ratio,
     jumps,
+    landmark_distance,
+    lip_closure_offsets,
     pearson,
     pixel_rmse,
     rmse,
@@ -98,6 +100,51 @@ class WidthCorr(HeightCorr):
     name = "width_corr"
     label = "mouth width correlation"
     column = 1
+
+
+class LandmarkDistance(Metric):
+    """LMD (Chen et al., ECCV 2018): mean Euclidean distance between the recorded and the
+    selected samples' 20 mouth landmarks, in pixels of the normalised crop (frames where
+    either is unknown are left out)."""
+
+    name = "lmd"
+    direction = -1
+    label = "mouth landmark distance LMD (px)"
+    needs = ("landmarks",)
+    version = "1.0"
+
+    def _score(self, pair):
+        return landmark_distance(pair.rec_landmarks, pair.syn_landmarks)
+
+
+class LipClosureError(Metric):
+    """Mean absolute timing error (frames) of the lip closures at the recording's bilabials.
+
+    A closure is a frame whose inner-lip gap (mean distance of the facing inner-lip points
+    61-67, 62-66, 63-65) is below 0.05 of the mouth width (48-54); its onset is the first
+    closed frame after an open one. Every closure onset of the recording at a P, B or M (or
+    up to 0.2 s before one) is matched with the nearest closure onset of the synthesis
+    within 0.2 s; the score is the mean absolute offset in frames, a recorded closure with
+    no match counting as the window plus one frame (so never closing is no escape). NaN when
+    the recording has no bilabial closure (:func:`toolkit.evaluation.metrics.lip_closure_offsets`).
+    """
+
+    name = "lip_closure_error"
+    direction = -1
+    label = "bilabial lip-closure onset error (frames)"
+    needs = ("landmarks", "phones")
+    version = "1.0"
+    #: Seconds either side of a recorded closure onset in which a synthesised one matches.
+    window = 0.2
+
+    def _score(self, pair):
+        offsets, misses = lip_closure_offsets(pair.rec_landmarks, pair.syn_landmarks,
+                                              pair.phones, pair.fps, window=self.window)
+        n = len(offsets) + misses
+        if n == 0:
+            return float("nan")
+        penalty = max(1, int(round(self.window * pair.fps))) + 1
+        return float((np.abs(offsets).sum() + misses * penalty) / n)
 
 
 class ArticulationRMSE(Metric):

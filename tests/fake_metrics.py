@@ -24,10 +24,10 @@ class NoScore:
     needs = ()
 
 
-class LandmarkDistance:
-    """Keeps the contract, but needs landmarks, which no database stores."""
+class LandmarksOnly:
+    """Keeps the contract, but needs landmarks, which a database need not store."""
 
-    name = "lmd"
+    name = "landmarks_only"
     direction = -1
     label = "landmark distance (px)"
     needs = ("landmarks",)

@@ -4,6 +4,7 @@ they are, survives one that fails, and the reports take the metrics from the res
 from __future__ import annotations
 
 import copy
+import dataclasses
 import csv
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from toolkit import METRICS_GROUP, registry
 from toolkit.cli import main
 from toolkit.config import load_config
+from toolkit.data.database import load_database
 from toolkit.errors import ConfigError
 from toolkit.evaluation.compare import run_compare
 from toolkit.evaluation.results import load_results
@@ -60,21 +62,28 @@ def test_compare_metrics_flag_chooses_the_metrics_in_its_order(tmp_path, small_c
 
 def test_a_named_metric_the_database_cannot_feed_is_a_one_line_error(tmp_path,
                                                                      small_corpus_path, capsys):
-    registry.register_entry_point(METRICS_GROUP, "lmd", "tests.fake_metrics:LandmarkDistance")
+    # the built-in speaker without its mouth landmarks (a database of a source without lips)
+    db = dataclasses.replace(load_database(small_corpus_path), landmarks=None)
+    no_lm = db.save(tmp_path / "no_landmarks.h5")
+    registry.register_entry_point(METRICS_GROUP, "landmarks_only",
+                                  "tests.fake_metrics:LandmarksOnly")
     try:
-        rc = main(["compare", "--db", str(small_corpus_path), "--features", "pca",
-                   "--selectors", "greedy", "--metrics", "pixel_rmse,lmd",
+        rc = main(["compare", "--db", str(no_lm), "--features", "pca",
+                   "--selectors", "greedy", "--metrics", "pixel_rmse,landmarks_only",
                    "--out", str(tmp_path / "x")])
         err = capsys.readouterr().err
         assert rc == 2 and len(err.strip().splitlines()) == 1
-        assert "metric 'lmd' needs landmarks, which database" in err
-        assert str(small_corpus_path) in err
-        # left to the default, it is simply not used
-        cfg = small_cfg(small_corpus_path)
-        res = run_compare(cfg, log=lambda *a: None)
-        assert "lmd" not in res["metrics"] and "pixel_rmse" in res["metrics"]
+        assert "metric 'landmarks_only' needs landmarks, which database" in err
+        assert str(no_lm) in err
+        # left to the default, it is simply not used (nor the built-in landmark metrics)
+        res = run_compare(small_cfg(no_lm), log=lambda *a: None)
+        assert not {"landmarks_only", "lmd", "lip_closure_error"} & set(res["metrics"])
+        assert "pixel_rmse" in res["metrics"]
+        # with the landmarks, it is used
+        res = run_compare(small_cfg(small_corpus_path), log=lambda *a: None)
+        assert {"landmarks_only", "lmd", "lip_closure_error"} <= set(res["metrics"])
     finally:
-        registry.unregister_entry_point(METRICS_GROUP, "lmd")
+        registry.unregister_entry_point(METRICS_GROUP, "landmarks_only")
         registry.clear_cache()
     with pytest.raises(ConfigError, match="'metrics.names' must be list"):
         load_config(overrides={"metrics": {"names": "ssim"}})
@@ -122,7 +131,8 @@ def test_reports_take_order_and_labels_from_the_results(small_corpus_path):
     full = run_compare(small_cfg(small_corpus_path), log=lambda *a: None)
     head = next(ln for ln in terminal_table(full).splitlines() if ln.startswith("combination"))
     assert head.split() == ["combination", "pixel_rmse", "ssim", "height_rmse", "height_corr",
-                            "articulation_rmse", "jumps_per_s", "mean_run", "rtf"]
+                            "lmd", "lip_closure_error", "articulation_rmse", "jumps_per_s",
+                            "mean_run", "rtf"]
 
 
 def test_train_report_labels_come_from_the_results():

@@ -244,9 +244,10 @@ def test_image_geometry_without_lip_points_is_close_to_the_landmark_geometry(ast
 
 
 def test_builtin_detector_tracks_the_astronaut_without_landmarks(astro, tmp_path):
-    s = ingest(astro["video"], astro["alignment"], tmp_path / "db.h5")
+    s = ingest(astro["video"], astro["alignment"], tmp_path / "db.h5", landmarks="lbp")
     db = Database.load(tmp_path / "db.h5")
-    assert s["landmark_source"] == "detector"
+    assert s["landmark_source"] == "lbp" and not s["mouth_landmarks"]
+    assert db.landmarks is None
     assert s["samples"] == N
     rmse = crop_rmse(db.images)
     print(f"built-in detector: crop RMSE vs first, mean {rmse.mean():.2f} max {rmse.max():.2f}")
@@ -311,7 +312,7 @@ def test_openface_csv_with_leading_space_headers(astro, tmp_path):
     s = ingest(astro["video"], astro["alignment"], tmp_path / "of.h5", landmarks=csv)
     ingest(astro["video"], astro["alignment"], tmp_path / "np.h5", landmarks=astro["csv"])
     of, npts = Database.load(tmp_path / "of.h5"), Database.load(tmp_path / "np.h5")
-    assert s["landmark_source"] == "openface" and s["failed"] == [10, 30]
+    assert s["landmark_source"] == "openface-csv" and s["failed"] == [10, 30]
     assert s["failure_reasons"]["tracker reports no success"] == 1
     keep = np.isin(npts.fn, of.fn)
     # The same head pose from 68 points as from the named ones: the same crops.
@@ -588,7 +589,7 @@ def test_rerendered_ingested_database_gives_back_its_samples(astro, tmp_path):
     ingest(astro["video"], astro["alignment"], tmp_path / "src.h5", landmarks=astro["csv"])
     db = Database.load(tmp_path / "src.h5")
     s, new, order, poses, ideal = rerender_and_ingest(db, tmp_path, "rerender")
-    assert s["samples"] == len(order) and s["landmark_source"] == "openface"
+    assert s["samples"] == len(order) and s["landmark_source"] == "openface-csv"
     _compare_rerendered(db, new, order, poses, ideal, "astronaut re-render")
 
 
@@ -624,9 +625,10 @@ def test_builtin_detector_on_the_builtin_speaker_video(speaker_db, tmp_path):
     frames, poses, _ = render_face_video(db, order)
     video = write_video(tmp_path / "bi_det.mp4", frames, db.fps, crf=8)
     textgrid(tmp_path / "bi_det.TextGrid", len(order) / db.fps)
-    s = ingest(video, tmp_path / "bi_det.TextGrid", tmp_path / "det.h5", background_size=4096)
+    s = ingest(video, tmp_path / "bi_det.TextGrid", tmp_path / "det.h5", background_size=4096,
+               landmarks="lbp")
     new = Database.load(tmp_path / "det.h5")
-    assert s["landmark_source"] == "detector" and s["samples"] == len(order)
+    assert s["landmark_source"] == "lbp" and s["samples"] == len(order)
     bm = new.background_mouth
     da = bm[:, 3] - poses[:, 3]
     ratio = bm[:, 2] / poses[:, 2]
@@ -647,7 +649,7 @@ def test_builtin_tracker_reports_frames_without_a_face_and_recovers(astro, tmp_p
     for i in (15, 16, 17):
         frames[i][:] = 128  # the face is gone (a cut, an occlusion)
     video = write_video(tmp_path / "gap.mp4", frames, FPS)
-    s = ingest(video, astro["alignment"], tmp_path / "db.h5")
+    s = ingest(video, astro["alignment"], tmp_path / "db.h5", landmarks="lbp")
     db = Database.load(tmp_path / "db.h5")
     assert s["failed"] == [15, 16, 17]
     assert s["failure_reasons"] == {"head tracking lost": 3}

@@ -46,13 +46,17 @@ def test_builtin_metrics_of_a_perfect_copy_are_ideal(stacks):
     a, _ = stacks
     geo = np.random.default_rng(1).random((5, 2)) * 10
     os_, fn = np.zeros(5, int), np.arange(5)
+    lm = np.random.default_rng(2).random((5, 20, 2)) * 30
     pair = metrics.SequencePair(fps=25, rec_os=os_, rec_fn=fn, syn_os=os_, syn_fn=fn,
                                 rec_images=a, syn_images=a, rec_geometry=geo, syn_geometry=geo,
+                                rec_landmarks=lm, syn_landmarks=lm,
                                 rec_features=geo, syn_features=geo, select_seconds=0.01)
     chosen = metrics.select_metrics((), pair.provides())
     m, failed = metrics.score_sequence(pair, chosen)
     assert not failed
-    assert list(m) == [n for n in metrics.DEFAULT_ORDER if n != "articulation_rmse"]
+    assert list(m) == [n for n in metrics.DEFAULT_ORDER
+                       if n not in ("articulation_rmse", "lip_closure_error")]
+    assert m["lmd"] == 0
     assert m["pixel_rmse"] == 0 and m["ssim"] == pytest.approx(1.0)
     assert m["height_rmse"] == 0 and m["height_corr"] == pytest.approx(1.0)
     assert metrics.jumps(os_, fn) == 0 and m["jumps_per_s"] == 0 and m["mean_run"] == 5

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from toolkit import FEATURES_GROUP, METRICS_GROUP, SELECTORS_GROUP, registry
+from toolkit import FEATURES_GROUP, LANDMARKS_GROUP, METRICS_GROUP, SELECTORS_GROUP, registry
 from toolkit.cli import main
 from toolkit.commands.plugins import HEADER
 
@@ -38,7 +38,8 @@ def test_plugins_lists_every_kind_in_aligned_columns(long_named_package, capsys)
     lines = capsys.readouterr().out.splitlines()
     titles = [ln for ln in lines if not ln.startswith(" ")]
     assert titles == [f"feature spaces ({FEATURES_GROUP}):", f"selectors ({SELECTORS_GROUP}):",
-                      f"metrics ({METRICS_GROUP}):"]
+                      f"metrics ({METRICS_GROUP}):",
+                      f"landmark sources ({LANDMARKS_GROUP}):"]
     rows = [ln for ln in lines if ln.startswith("  ")]
     long_row = next(ln for ln in rows if ln.split()[0] == "long")
     assert f"{LONG} 10.20.30" in long_row and "v2.5" in long_row and long_row.endswith("ok")

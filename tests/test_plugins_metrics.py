@@ -159,7 +159,8 @@ def test_parametrize_with_checks_dispatches_metrics_and_marks_expected_failures(
 def test_the_check_pairs_are_a_recording_and_a_plausible_synthesis():
     same, perturbed = make_check_pairs()
     assert same.provides() == perturbed.provides() == frozenset(
-        ("images", "geometry", "landmarks", "articulation", "audio", "features", "timing"))
+        ("images", "geometry", "landmarks", "articulation", "audio", "features", "timing",
+         "phones"))
     assert np.array_equal(same.rec_images, same.syn_images)
     assert not np.array_equal(perturbed.rec_os * 1000 + perturbed.rec_fn,
                               perturbed.syn_os * 1000 + perturbed.syn_fn)
@@ -190,11 +191,12 @@ def test_a_metric_that_raises_is_recorded_as_failed_and_the_others_go_on():
 
 
 def test_select_metrics_follows_the_needs_the_database_meets():
-    db = random_database()  # no articulation
+    db = random_database()  # no articulation, no landmarks
     have = provided_inputs(db)
-    assert have == {"images", "geometry", "features", "timing"}
+    assert have == {"images", "geometry", "features", "timing", "phones"}
     chosen = [m.name for m in select_metrics((), have)]
-    assert chosen == [n for n in DEFAULT_ORDER if n != "articulation_rmse"]
+    assert chosen == [n for n in DEFAULT_ORDER
+                      if n not in ("articulation_rmse", "lmd", "lip_closure_error")]
     assert [m.name for m in select_metrics(["ssim", "pixel_rmse", "ssim"], have)] == \
         ["ssim", "pixel_rmse"]
     with pytest.raises(ConfigError, match="metric 'articulation_rmse' needs articulation, "

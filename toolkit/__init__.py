@@ -12,11 +12,15 @@ FEATURES_GROUP = "toolkit.features"
 SELECTORS_GROUP = "toolkit.selectors"
 #: Entry-point group of metric plugins (Metric classes, :mod:`toolkit.evaluation.metrics`).
 METRICS_GROUP = "toolkit.metrics"
+#: Entry-point group of landmark sources (LandmarkSource classes,
+#: :mod:`toolkit.ingest.landmarks`): facial points of every video frame for `toolkit ingest`.
+LANDMARKS_GROUP = "toolkit.landmarks"
 #: What a metric may need of a scored sequence (its ``needs``): the recorded and synthesised
 #: mouth images, their geometry (mouth height and width), mouth landmarks, true articulation,
-#: the recording's audio, their coordinates in the feature space under test, and the time the
-#: selection took.
+#: the recording's audio, their coordinates in the feature space under test, the time the
+#: selection took, and the phone label of every recorded frame (the targets).
 METRIC_NEEDS = ("images", "geometry", "landmarks", "articulation", "audio", "features",
-                "timing")
+                "timing", "phones")
 
-__all__ = ["__version__", "FEATURES_GROUP", "SELECTORS_GROUP", "METRICS_GROUP", "METRIC_NEEDS"]
+__all__ = ["__version__", "FEATURES_GROUP", "SELECTORS_GROUP", "METRICS_GROUP",
+           "LANDMARKS_GROUP", "METRIC_NEEDS"]

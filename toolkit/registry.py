@@ -1,7 +1,8 @@
 """Plugin discovery through entry points, with validation at registration.
 
 Feature extractors are found in the entry-point group ``toolkit.features``, selectors in
-``toolkit.selectors`` and metrics in ``toolkit.metrics`` (constants in :mod:`toolkit`). The
+``toolkit.selectors``, metrics in ``toolkit.metrics`` and landmark sources in
+``toolkit.landmarks`` (constants in :mod:`toolkit`). The
 built-in plugins are registered in this project's ``pyproject.toml`` exactly as a
 third-party package registers its own.
 
@@ -17,20 +18,23 @@ import warnings
 from dataclasses import dataclass
 from importlib import metadata
 
-from toolkit import FEATURES_GROUP, METRIC_NEEDS, METRICS_GROUP, SELECTORS_GROUP
+from toolkit import FEATURES_GROUP, LANDMARKS_GROUP, METRIC_NEEDS, METRICS_GROUP, SELECTORS_GROUP
 from toolkit.errors import PluginError
 
-GROUPS = {"features": FEATURES_GROUP, "selectors": SELECTORS_GROUP, "metrics": METRICS_GROUP}
+GROUPS = {"features": FEATURES_GROUP, "selectors": SELECTORS_GROUP, "metrics": METRICS_GROUP,
+          "landmarks": LANDMARKS_GROUP}
 #: What one plugin of each group is called in messages.
-KINDS = {FEATURES_GROUP: "feature space", SELECTORS_GROUP: "selector", METRICS_GROUP: "metric"}
+KINDS = {FEATURES_GROUP: "feature space", SELECTORS_GROUP: "selector", METRICS_GROUP: "metric",
+         LANDMARKS_GROUP: "landmark source"}
 
 #: Methods each kind of plugin must have.
 _REQUIRED_METHODS = {FEATURES_GROUP: ("fit", "transform", "get_params"),
                      SELECTORS_GROUP: ("select",),
-                     METRICS_GROUP: ("score",)}
+                     METRICS_GROUP: ("score",),
+                     LANDMARKS_GROUP: ("locate", "get_params")}
 
 # Entry points added at run time (tests, notebooks): group -> list of EntryPoint.
-_extra: dict[str, list] = {FEATURES_GROUP: [], SELECTORS_GROUP: [], METRICS_GROUP: []}
+_extra: dict[str, list] = {g: [] for g in GROUPS.values()}
 _cache: dict[str, dict] = {}
 
 
@@ -87,6 +91,41 @@ def _validate(cls, name: str, group: str) -> None:
         )
     if group == METRICS_GROUP:
         validate_metric(cls)
+    if group == LANDMARKS_GROUP:
+        validate_landmark_source(cls)
+
+
+def validate_landmark_source(source) -> None:
+    """Check a landmark source's declared ``version``, ``reads_frames``, ``requires``,
+    ``extra`` and ``notice`` (class or instance).
+
+    Raises
+    ------
+    PluginError
+        Naming the attribute that is wrong and what it must be.
+    """
+    cls = source if isinstance(source, type) else type(source)
+    where = f"{cls.__module__}.{cls.__qualname__}"
+    version = getattr(source, "version", None)
+    if not isinstance(version, str) or not version:
+        raise PluginError(f"{where}.version is {version!r}; it must be a non-empty str")
+    reads = getattr(source, "reads_frames", None)
+    if not isinstance(reads, bool):
+        raise PluginError(f"{where}.reads_frames is {reads!r}; it must be True (a detector, "
+                          "reading the frames) or False (a reader of a file made with path=)")
+    requires = getattr(source, "requires", None)
+    if not isinstance(requires, tuple) or not all(
+            isinstance(r, tuple) and len(r) == 2 and all(isinstance(x, str) and x for x in r)
+            for r in requires):
+        raise PluginError(f"{where}.requires is {requires!r}; it must be a tuple of "
+                          "(import name, distribution name) pairs of str")
+    for attr in ("extra", "notice"):
+        v = getattr(source, attr, None)
+        if not isinstance(v, str):
+            raise PluginError(f"{where}.{attr} is {v!r}; it must be a str")
+    if requires and not getattr(source, "extra", ""):
+        raise PluginError(f"{where}.extra is empty; a source with requires must name the pip "
+                          "extra that installs them")
 
 
 def validate_metric(metric) -> None:
@@ -181,6 +220,10 @@ def make_selector(name: str, **params):
 
 def make_metric(name: str):
     return get_metric(name)()
+
+
+def get_landmark_source(name: str) -> type:
+    return get_plugin(LANDMARKS_GROUP, name)
 
 
 def parse_names(text: str, group: str) -> list[str]:

@@ -9,18 +9,25 @@ def register(sub):
         description="Read a video of one speaker and its phone alignment (TextGrid, HTK .lab "
         "or CSV), estimate the head pose in every frame, cut normalised mouth images, measure "
         "mouth height and width, and write them to a mouth database (atomically: on any error "
-        "an existing database is left untouched). Facial points come from --landmarks (an "
-        "OpenFace 2.0 FeatureExtraction CSV, or a CSV of named points: frame, left_eye_x, "
-        "left_eye_y, right_eye_x, right_eye_y, optional nose_x, nose_y, mouth_left_x/_y, "
-        "mouth_right_x/_y, mouth_top_x/_y, mouth_bottom_x/_y, confidence, success) or, "
-        "without it, from a built-in face detector and head tracker. Frames where detection "
-        "fails or confidence is low are reported and left out of the samples.")
+        "an existing database is left untouched). Facial points come from a landmark source "
+        "(--landmarks NAME, `toolkit plugins` lists them): dlib68 (dlib's 68-point predictor "
+        "on every frame, needs pip install 'toolkit[landmarks]'; trained on iBUG 300-W, whose "
+        "terms exclude commercial use), lbp (a built-in LBP face detector and head tracker), "
+        "or a file another tool wrote (--landmarks FILE.csv: an OpenFace 2.0 "
+        "FeatureExtraction CSV, or a CSV of named points: frame, left_eye_x, left_eye_y, "
+        "right_eye_x, right_eye_y, optional nose_x, nose_y, mouth_left_x/_y, "
+        "mouth_right_x/_y, mouth_top_x/_y, mouth_bottom_x/_y, confidence, success). The "
+        "default is dlib68 when it is installed, else lbp. Frames where detection fails or "
+        "confidence is low are reported and left out of the samples. Sources that give the "
+        "lips (dlib68, OpenFace) also store the 20 mouth landmarks of every sample.")
     p.add_argument("--video", required=True, help="the recording (any format FFmpeg reads)")
     p.add_argument("--alignment", required=True,
                    help="phone alignment of the video (.TextGrid, .lab, .csv)")
     p.add_argument("--db", required=True, help="database file (.h5) to create or append to")
-    p.add_argument("--landmarks", default=None,
-                   help="facial points per frame: OpenFace 2.0 CSV or named-points CSV")
+    p.add_argument("--landmarks", default=None, metavar="NAME|FILE.csv",
+                   help="landmark source: dlib68, lbp, or a CSV (OpenFace 2.0 or named "
+                   "points; NAME:FILE for another file reader); default dlib68 when installed, "
+                   "else lbp")
     p.add_argument("--append", action="store_true",
                    help="add the video as a new sequence of an existing database")
     p.add_argument("--size", type=int, default=64,
@@ -61,7 +68,12 @@ def run(args):
           f"(os {s['os']}), {s['samples']} of {s['frames']} frames as mouth samples at "
           f"{s['fps']:g} fps; the database now has {s['database_samples']} samples in "
           f"{s['database_sequences']} sequences")
-    print(f"points     {s['landmark_source']}; geometry from {s['geometry_source']}")
+    how = " (the default)" if s["landmark_default"] else ""
+    kept = "; mouth landmarks stored" if s["mouth_landmarks"] else ""
+    print(f"points     {s['landmark_source']}{how}{kept}; geometry from "
+          f"{s['geometry_source']}")
+    if s["landmark_notice"]:
+        print(f"note       {s['landmark_notice']}")
     print(f"durations  video {s['video_duration']:.3f} s, alignment "
           f"{s['alignment_duration']:.3f} s")
     if s["failed_frames"]:

@@ -1,4 +1,5 @@
-"""`toolkit plugins`: list the discovered feature spaces, selectors and metrics."""
+"""`toolkit plugins`: list the discovered feature spaces, selectors, metrics and landmark
+sources."""
 
 ORDER = 10
 
@@ -6,11 +7,14 @@ HEADER = ("name", "package", "plugin", "entry point", "status")
 
 
 def register(sub):
-    p = sub.add_parser("plugins", help="list installed feature spaces, selectors and metrics",
+    p = sub.add_parser("plugins", help="list installed feature spaces, selectors, metrics and "
+                       "landmark sources",
                        description="List the plugins found through the entry points "
-                       "'toolkit.features', 'toolkit.selectors' and 'toolkit.metrics', with "
-                       "their package versions and the plugin's own version (v...); a plugin "
-                       "that fails to load is listed with its error.")
+                       "'toolkit.features', 'toolkit.selectors', 'toolkit.metrics' and "
+                       "'toolkit.landmarks', with their package versions and the plugin's own "
+                       "version (v...); a plugin that fails to load is listed with its error, "
+                       "and a landmark source whose optional packages are missing says which "
+                       "extra installs them.")
     p.set_defaults(func=run)
 
 
@@ -45,8 +49,18 @@ def run(args):
                 info = plugins[name]
                 own = (getattr(info.cls, "version", None) if info.ok else None) or "-"
                 rows.append((name, f"{info.package or '-'} {info.version or ''}".strip(),
-                             f"v{own}", info.value,
-                             "ok" if info.ok else f"FAILED: {info.error}"))
+                             f"v{own}", info.value, _status(info)))
             sections.append((f"{registry.KINDS[group]}s ({group}):", rows))
     print("\n".join(table(sections)).rstrip())
     return 0
+
+
+def _status(info) -> str:
+    if not info.ok:
+        return f"FAILED: {info.error}"
+    missing = getattr(info.cls, "missing_dependencies", None)
+    missing = missing() if callable(missing) else []
+    if missing:
+        return (f"ok (needs {', '.join(missing)}: pip install "
+                f"'toolkit[{getattr(info.cls, 'extra', '') or 'all'}]')")
+    return "ok"

@@ -1,6 +1,6 @@
 """The mouth database: one HDF5 file per speaker, read and written with h5py.
 
-File layout (schema ``toolkit.mouthdb``, version 1). ``n`` samples, ``m`` background
+File layout (schema ``toolkit.mouthdb``, version 2). ``n`` samples, ``m`` background
 frames, ``s`` sequences, ``k`` segments of the phone alignments:
 
 ==============================  =====================  ========================================
@@ -17,6 +17,13 @@ path                            dtype, shape           meaning
                                                        the normalised image (outer lip contour)
 ``/articulation``  (optional)   float32 (n, a)         ground-truth articulation; attribute
                                                        ``names`` lists the a parameters
+``/landmarks``  (optional)      float32 (n, 20, 2)     mouth landmarks: points 48-67 of the
+                                                       68-point scheme (row k is point 48 + k,
+                                                       :mod:`toolkit.data.landmarks`), x and y
+                                                       in pixels of the normalised mouth image
+                                                       (pixel centres at integers); NaN rows:
+                                                       unknown for that sample. Attribute
+                                                       ``points`` lists the point numbers
 ``/sequences/name``             str (s,)               sequence names
 ``/sequences/text``             str (s,)               what was said
 ``/alignment/os|start|end``     int32/float64 (k,)     phone intervals of every sequence,
@@ -29,10 +36,14 @@ path                            dtype, shape           meaning
                                                        clockwise)
 ==============================  =====================  ========================================
 
-Root attributes: ``schema`` (``"toolkit.mouthdb"``), ``schema_version`` (1), ``fps``,
+Root attributes: ``schema`` (``"toolkit.mouthdb"``), ``schema_version`` (2), ``fps``,
 ``phone_inventory`` (JSON list), ``provenance`` (JSON object: how, when, which seed and
 version made the file; ``synthetic`` is true for the built-in speaker) and ``content_hash``
 (SHA-256 of the sample arrays, informative: the loader recomputes it).
+
+Versions: 2 added the optional ``/landmarks``; this toolkit reads version 1 files too
+(they have no landmarks), and refuses a file of a newer version than it knows with an error
+that names the version and says to upgrade the toolkit.
 
 Writes go to a temporary file beside the target and are renamed into place.
 """
@@ -50,12 +61,15 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.data.alignment import Alignment
+from toolkit.data.landmarks import MOUTH_POINTS, N_MOUTH
 from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import DatabaseError
 from toolkit.files import atomic_path
 
 SCHEMA = "toolkit.mouthdb"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Schema versions this toolkit reads.
+READS_VERSIONS = (1, 2)
 REQUIRED = ("images", "os", "fn", "phone", "geometry", "sequences/name", "sequences/text")
 GEOMETRY_NAMES = ("mouth_height", "mouth_width")
 
@@ -82,6 +96,8 @@ class Database:
     background : ndarray of shape (m, H, W, 3) or None
     background_mouth : ndarray of shape (m, 4) or None
     segments : dict with arrays ``os, start, end, phone`` or None
+    landmarks : ndarray of shape (n_samples, 20, 2), float32, or None
+        Mouth landmarks (points 48-67) in pixels of the normalised image; NaN where unknown.
     """
 
     images: np.ndarray
@@ -99,6 +115,7 @@ class Database:
     background: np.ndarray | None = None
     background_mouth: np.ndarray | None = None
     segments: dict | None = None
+    landmarks: np.ndarray | None = None
     path: str | None = None
 
     def __post_init__(self):
@@ -108,6 +125,8 @@ class Database:
         self.geometry = np.asarray(self.geometry, dtype=np.float32)
         self.inventory = tuple(self.inventory)
         self.fps = float(self.fps)
+        if self.landmarks is not None:
+            self.landmarks = np.asarray(self.landmarks, dtype=np.float32)
         self.validate()
 
     # --- basic facts ----------------------------------------------------------------
@@ -198,6 +217,8 @@ class Database:
                    "phone": len(self.phone), "geometry": len(self.geometry)}
         if self.articulation is not None:
             lengths["articulation"] = len(self.articulation)
+        if self.landmarks is not None:
+            lengths["landmarks"] = len(self.landmarks)
         if len(set(lengths.values())) != 1:
             raise DatabaseError(
                 f"{where}: per-sample arrays have different lengths: "
@@ -205,6 +226,9 @@ class Database:
             )
         if self.geometry.shape != (n, 2):
             raise DatabaseError(f"{where}: geometry must have shape (n, 2), got {self.geometry.shape}")
+        if self.landmarks is not None and self.landmarks.shape[1:] != (N_MOUTH, 2):
+            raise DatabaseError(f"{where}: landmarks must have shape (n, {N_MOUTH}, 2) (mouth "
+                                f"points 48-67), got {self.landmarks.shape}")
         if not (self.fps > 0 and np.isfinite(self.fps)):
             raise DatabaseError(f"{where}: fps must be a positive number, got {self.fps}")
         if n and (self.phone.min() < 0 or self.phone.max() >= len(self.inventory)):
@@ -260,6 +284,8 @@ class Database:
             "few_threshold": few,
             "background_frames": 0 if self.background is None else len(self.background),
             "articulation": list(self.articulation_names) if self.articulation is not None else [],
+            "landmarks": 0 if self.landmarks is None else
+            int(np.isfinite(self.landmarks).all(axis=(1, 2)).sum()),
             "synthetic": self.synthetic,
             "provenance": self.provenance,
         }
@@ -292,6 +318,10 @@ class Database:
                     a = f.create_dataset("articulation",
                                          data=np.asarray(self.articulation, np.float32))
                     a.attrs["names"] = json.dumps(list(self.articulation_names))
+                if self.landmarks is not None:
+                    lm = f.create_dataset("landmarks", data=self.landmarks)
+                    lm.attrs["points"] = json.dumps(list(MOUTH_POINTS))
+                    lm.attrs["units"] = "pixels of the normalised mouth image (x, y)"
                 s = f.create_group("sequences")
                 s.create_dataset("name", data=np.array(self.sequence_names, dtype=object),
                                  dtype=str_dt)
@@ -349,10 +379,15 @@ class Database:
                 f"(found {schema!r}); it was not written by this toolkit"
             )
         version = int(f.attrs.get("schema_version", -1))
-        if version != SCHEMA_VERSION:
+        if version > SCHEMA_VERSION:
             raise DatabaseError(
-                f"{path}: schema version {version}, but this toolkit reads version "
-                f"{SCHEMA_VERSION}; rebuild the database with this version"
+                f"{path}: schema version {version} is newer than this toolkit reads (versions "
+                f"{', '.join(map(str, READS_VERSIONS))}); upgrade the toolkit to read it"
+            )
+        if version not in READS_VERSIONS:
+            raise DatabaseError(
+                f"{path}: schema version {version}, but this toolkit reads versions "
+                f"{', '.join(map(str, READS_VERSIONS))}; rebuild the database with this version"
             )
         for key in REQUIRED:
             if key not in f:
@@ -371,6 +406,7 @@ class Database:
         if "articulation" in f:
             art = f["articulation"][()]
             art_names = tuple(json.loads(f["articulation"].attrs.get("names", "[]")))
+        landmarks = f["landmarks"][()] if version >= 2 and "landmarks" in f else None
         names = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/name"][()]]
         texts = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/text"][()]]
         return cls(
@@ -381,7 +417,8 @@ class Database:
             sequence_names=names, sequence_texts=texts,
             provenance=json.loads(f.attrs.get("provenance", "{}")),
             articulation=art, articulation_names=art_names,
-            background=bg, background_mouth=bgm, segments=segments, path=str(path),
+            background=bg, background_mouth=bgm, segments=segments, landmarks=landmarks,
+            path=str(path),
         )
 
 

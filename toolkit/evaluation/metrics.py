@@ -6,8 +6,8 @@ to its entry-point name, a ``direction`` (+1 higher is better, -1 lower is bette
 informational: reported, never ranked), a ``label`` for reports, the inputs it ``needs``
 (names from :data:`NEEDS`), a ``version`` and ``score(pair) -> float`` of a
 :class:`SequencePair`. :class:`Metric` is the base class that checks the needed inputs
-before calling ``_score``. The built-in metrics (pixels, SSIM, geometry, true articulation,
-smoothness, the source's feature-space distance, timings) are plugins in
+before calling ``_score``. The built-in metrics (pixels, SSIM, geometry, mouth landmarks,
+true articulation, smoothness, the source's feature-space distance, timings) are plugins in
 ``toolkit_plugins.metrics`` built from the public functions below, registered like any
 third party's.
 
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toolkit import METRIC_NEEDS, METRICS_GROUP
+from toolkit.data.landmarks import inner_gap, mouth_width
 from toolkit.errors import ConfigError, ToolkitError
 from toolkit.registry import discover, get_metric
 
@@ -37,11 +38,12 @@ NEED_FIELDS = {
     "audio": ("audio", "audio_rate"),
     "features": ("rec_features", "syn_features"),
     "timing": ("select_seconds",),
+    "phones": ("phones",),
 }
 
 #: Order of the built-in metrics in results and reports; other metrics follow by name.
 DEFAULT_ORDER = ("pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
-                 "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
+                 "lmd", "lip_closure_error", "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
                  "change_p95_ratio", "feature_distance", "select_seconds", "rtf")
 
 
@@ -67,8 +69,9 @@ class SequencePair:
         Normalised mouth images (need ``images``).
     rec_geometry, syn_geometry : ndarray of shape (T, 2), or None
         Mouth height and width in pixels (need ``geometry``).
-    rec_landmarks, syn_landmarks : ndarray of shape (T, k, 2), or None
-        Mouth landmarks in pixels of the normalised crop (need ``landmarks``).
+    rec_landmarks, syn_landmarks : ndarray of shape (T, 20, 2), or None
+        Mouth landmarks (points 48-67 of the 68-point scheme, :mod:`toolkit.data.landmarks`)
+        in pixels of the normalised crop, NaN where unknown (need ``landmarks``).
     rec_articulation, syn_articulation : ndarray of shape (T, a), or None
         True articulation, where the corpus has it (need ``articulation``).
     audio : ndarray of shape (n_audio,), float, or None
@@ -80,6 +83,9 @@ class SequencePair:
         across feature spaces.
     select_seconds : float or None
         Wall-clock seconds the selection took (need ``timing``).
+    phones : ndarray of shape (T,), str, or None
+        Phone label of every recorded frame, the target the synthesis was selected for
+        (need ``phones``).
     """
 
     fps: float
@@ -100,6 +106,7 @@ class SequencePair:
     rec_features: np.ndarray | None = None
     syn_features: np.ndarray | None = None
     select_seconds: float | None = None
+    phones: np.ndarray | None = None
 
     @property
     def frames(self) -> int:
@@ -146,6 +153,7 @@ class SequencePair:
         rec = np.asarray(rec, int)
         syn = np.asarray(syn, int)
         art = db.articulation
+        lms = db.landmarks
         return cls(
             fps=float(db.fps), rec_os=db.os[rec], rec_fn=db.fn[rec], syn_os=db.os[syn],
             syn_fn=db.fn[syn], rec_images=db.images[rec], syn_images=db.images[syn],
@@ -155,6 +163,9 @@ class SequencePair:
             rec_features=None if features is None else features[rec],
             syn_features=None if features is None else features[syn],
             select_seconds=None if select_seconds is None else float(select_seconds),
+            rec_landmarks=None if lms is None else lms[rec],
+            syn_landmarks=None if lms is None else lms[syn],
+            phones=db.phones[rec],
         )
 
     def without(self, *needs) -> "SequencePair":
@@ -201,13 +212,15 @@ class Metric:
 def provided_inputs(db, *, features: bool = True, timing: bool = True) -> frozenset:
     """The needs that scoring a selection from ``db`` can meet.
 
-    Images and geometry are in every database, articulation where the corpus has it;
-    the harness adds the feature coordinates and the selection time. No database format
-    stores landmarks or audio, so metrics needing them are not available.
+    Images, geometry and phone labels are in every database, articulation and mouth
+    landmarks where the corpus has them; the harness adds the feature coordinates and the
+    selection time.
     """
-    have = {"images", "geometry"}
+    have = {"images", "geometry", "phones"}
     if db.articulation is not None:
         have.add("articulation")
+    if getattr(db, "landmarks", None) is not None:
+        have.add("landmarks")
     if features:
         have.add("features")
     if timing:
@@ -372,3 +385,98 @@ def rmse(a, b) -> float:
     """Root mean square difference of two arrays of the same shape."""
     d = np.asarray(a, float) - np.asarray(b, float)
     return float(np.sqrt(np.mean(d * d)))
+
+
+def landmark_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """LMD: mean Euclidean distance between corresponding landmarks (Chen et al., ECCV 2018).
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (T, k, 2)
+        Landmarks of the same points in the same frame of reference; frames where either
+        has a NaN are left out.
+
+    Returns
+    -------
+    float
+        Mean over frames and points, in the landmarks' units; NaN when no frame has both.
+    """
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    known = np.isfinite(a).all(axis=(1, 2)) & np.isfinite(b).all(axis=(1, 2))
+    if not known.any():
+        return float("nan")
+    return float(np.linalg.norm(a[known] - b[known], axis=2).mean())
+
+
+#: The lips count as closed when the inner-lip gap is below this fraction of the mouth width.
+CLOSED_GAP = 0.05
+#: Bilabial phones: their articulation closes the lips.
+BILABIALS = ("P", "B", "M")
+
+
+def lip_closed(mouth: np.ndarray, threshold: float = CLOSED_GAP) -> np.ndarray:
+    """Frames whose lips are closed, from the mouth landmarks (bool, shape (T,)).
+
+    Closed: the mean distance of the facing inner-lip points (61-67, 62-66, 63-65) is below
+    ``threshold`` times the distance of the outer corners (48-54). Unknown (NaN) frames are
+    not closed.
+    """
+    gap, width = inner_gap(mouth), mouth_width(mouth)
+    with np.errstate(invalid="ignore"):
+        return np.asarray(gap < threshold * width, bool)
+
+
+def closure_onsets(closed: np.ndarray) -> np.ndarray:
+    """Frames where a closure begins: closed, and open in the frame before (int, sorted)."""
+    c = np.asarray(closed, bool)
+    return np.flatnonzero(c[1:] & ~c[:-1]) + 1
+
+
+def lip_closure_offsets(rec_landmarks, syn_landmarks, phones, fps: float, *,
+                        window: float = 0.2, threshold: float = CLOSED_GAP):
+    """Timing errors of the synthesis's lip closures at the recording's bilabials.
+
+    A *bilabial closure* of the recording is an onset of closure (:func:`lip_closed`,
+    :func:`closure_onsets`) at a frame labelled P, B or M or up to ``window`` seconds before
+    the first frame of such a phone (the lips close before the acoustic segment of a stop
+    starts). Each is matched with the nearest closure onset of the synthesis within
+    ``window`` seconds either side; the offset is synthesised minus recorded, in frames. A
+    recorded closure with no synthesised onset within the window is a miss.
+
+    Parameters
+    ----------
+    rec_landmarks, syn_landmarks : ndarray of shape (T, 20, 2)
+    phones : sequence of str, length T
+        The phone label of every recorded frame.
+    fps : float
+    window : float
+        Seconds.
+    threshold : float
+        See :func:`lip_closed`.
+
+    Returns
+    -------
+    offsets : ndarray of int
+        One per matched closure.
+    misses : int
+        Recorded bilabial closures without a match.
+    """
+    w = max(1, int(round(window * fps)))
+    ph = np.asarray(phones).astype(str)
+    bil = np.isin(ph, BILABIALS)
+    # A frame is "at a bilabial" when a bilabial frame follows within the window.
+    near = np.zeros(len(ph), bool)
+    for i in np.flatnonzero(bil):
+        near[max(0, i - w):i + 1] = True
+    rec = [int(t) for t in closure_onsets(lip_closed(rec_landmarks, threshold)) if near[t]]
+    syn = closure_onsets(lip_closed(syn_landmarks, threshold))
+    offsets, misses = [], 0
+    for r in rec:
+        d = syn - r
+        d = d[np.abs(d) <= w]
+        if d.size:
+            offsets.append(int(d[np.argmin(np.abs(d))]))  # ties: the earlier onset
+        else:
+            misses += 1
+    return np.asarray(offsets, int), misses

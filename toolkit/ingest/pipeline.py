@@ -1,12 +1,13 @@
 """Build or extend a mouth database from a recorded video and its phone alignment.
 
 :func:`ingest` is `toolkit ingest`: it reads the video (:mod:`toolkit.video`; the frame rate
-comes from the file), checks that the alignment covers it, gets facial points per frame (an
-OpenFace 2.0 or named-points CSV, :mod:`toolkit.ingest.landmark_files`, or the built-in
-detector and tracker, :mod:`toolkit.ingest.tracker`), estimates the head pose and cuts
-normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth geometry, and writes
-the :class:`~toolkit.data.database.Database` atomically. Any error leaves an existing
-database file exactly as it was.
+comes from the file), checks that the alignment covers it, gets facial points per frame from
+a landmark source (a plugin, :mod:`toolkit.ingest.landmarks`: dlib's 68-point predictor, the
+built-in LBP detector and tracker, or an OpenFace 2.0 or named-points CSV), estimates the
+head pose and cuts normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth
+geometry, keeps the 20 mouth landmarks in the normalised crop where the source gives them,
+and writes the :class:`~toolkit.data.database.Database` atomically. Any error leaves an
+existing database file exactly as it was.
 
 Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
 summary counts them and the stored ``fn`` keeps the original frame numbers, so a sequence has
@@ -27,8 +28,14 @@ from toolkit import __version__
 from toolkit.data.alignment import read_alignment
 from toolkit.data.database import Database
 from toolkit.data.phones import DEFAULT_INVENTORY
-from toolkit.ingest.landmark_files import read_landmarks
-from toolkit.ingest.points import MIN_CONFIDENCE, FacePoints, IngestError
+from toolkit.data.pose import to_normalised
+from toolkit.ingest.landmarks import (
+    LandmarkSource,
+    face_points,
+    mouth_points,
+    resolve_source,
+)
+from toolkit.ingest.points import MIN_CONFIDENCE, FacePoints, IngestError, Landmarks
 from toolkit.ingest.pose import (
     DEFAULT_MOUTH_DROP,
     IOD_FRACTION,
@@ -41,7 +48,6 @@ from toolkit.ingest.pose import (
     usable_background,
     warp_mouth,
 )
-from toolkit.ingest.tracker import FaceTracker
 from toolkit.progress import progress as bar
 from toolkit.video import iter_frames, read_video_info
 
@@ -71,9 +77,12 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         one frame.
     db_path : str or Path
         Database to write. Without ``append`` it must not exist yet; with ``append`` it must.
-    landmarks : str or Path, optional
-        OpenFace 2.0 CSV or named-points CSV with one row per video frame; without it the
-        built-in detector and tracker is used.
+    landmarks : str, Path or LandmarkSource, optional
+        Where the facial points come from (see
+        :func:`toolkit.ingest.landmarks.resolve_source`): the name of a landmark source
+        (``dlib68``, ``lbp``), ``NAME:FILE`` for a file-reading source, or an OpenFace 2.0 or
+        named-points CSV with one row per video frame. Default: ``dlib68`` when
+        ``toolkit[landmarks]`` is installed, else ``lbp``.
     append : bool
         Add the recording as a new sequence (next ``os`` number) of the existing database.
         Refused when the image size, fps or phone inventory differ, or the sequence name
@@ -107,9 +116,11 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         Summary: ``db``, ``sequence``, ``os``, ``fps``, ``frames``, ``samples``,
         ``failed_frames`` (count), ``failed`` (list of frame numbers), ``failure_reasons``
         (reason -> count), ``background_frames``, ``landmark_source``, ``geometry_source``,
-        ``video_duration``, ``alignment_duration``, ``pose_residual_px`` (median misfit of
-        the points to the face shape), ``database_samples``, ``database_sequences``,
-        ``warnings`` (list of str).
+        ``landmark_default`` (True when no source was named), ``landmark_notice`` (the
+        source's terms of use, '' if none), ``mouth_landmarks`` (whether the 20 mouth points
+        were stored), ``video_duration``, ``alignment_duration``, ``pose_residual_px``
+        (median misfit of the points to the face shape), ``database_samples``,
+        ``database_sequences``, ``warnings`` (list of str).
 
     Raises
     ------
@@ -156,6 +167,9 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         raise IngestError(f"{db_path}: it already has a sequence named {name!r} (from the "
                           "video's file name); rename the video to ingest it again")
 
+    source = landmarks if isinstance(landmarks, LandmarkSource) else resolve_source(landmarks)
+    source.check_available()
+
     info = read_video_info(video)
     fps, n = info["fps"], info["frames"]
     if old is not None and abs(old.fps - fps) > 1e-3 * old.fps:
@@ -165,8 +179,11 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     _check_duration(align, alignment, video, n, fps)
 
     # --- facial points and head pose --------------------------------------------------
-    fp = _facial_points(video, landmarks, n, min_confidence, progress)
-    ok, reasons, poses, res, mouth = _head_pose(fp, landmarks or video, size, iod_fraction,
+    lm = _facial_points(video, source, n, progress)
+    _some_face(lm.reasons, lm.path or video)
+    fp = face_points(lm, min_confidence)
+    _some_face(fp.reasons, lm.path or video)
+    ok, reasons, poses, res, mouth = _head_pose(fp, lm.path or video, size, iod_fraction,
                                                 smooth)
     usable = usable_background(ok, max_gap) if background else np.zeros(n, bool)
 
@@ -191,10 +208,14 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     images = np.stack(crops).astype(np.uint8)
     fn = np.flatnonzero(ok)
 
+    lips20 = mouth_points(lm, ok)
+    if lips20 is not None:
+        lips20 = np.stack([_to_crop(p, pose, size) for p, pose in zip(lips20[ok], poses[ok])])
     if fp.lips is not None:
         geometry = lip_geometry(fp.lips[ok], poses[ok], size)
-        geometry_source = "lip landmarks (outer contour 48-54 width, 51-57 height)" \
-            if fp.source == "openface" else "lip landmarks (mouth_left/right/top/bottom)"
+        geometry_source = "lip landmarks (mouth_left/right/top/bottom)" \
+            if lm.source == "points-csv" else \
+            "lip landmarks (outer contour 48-54 width, 51-57 height)"
     else:
         geometry = image_geometry(images)
         geometry_source = "image (lip-colour and darkness segmentation, approximate)"
@@ -219,8 +240,11 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     entry = {
         "sequence": name, "os": os_new, "video": _file_info(video),
         "alignment": _file_info(alignment),
-        "landmarks": _file_info(landmarks) if landmarks is not None else None,
-        "landmark_source": fp.source, "geometry_source": geometry_source,
+        "landmarks": _file_info(lm.path) if lm.path is not None else None,
+        "landmark_source": source.name, "landmark_source_version": source.version,
+        "landmark_params": _jsonable(source.get_params()),
+        "landmark_notice": source.notice, "mouth_landmarks": lips20 is not None,
+        "geometry_source": geometry_source,
         "frames": int(n), "samples": int(ok.sum()), "failed_frames": int(len(failed)),
         "fps": fps, "video_codec": info["codec"], "frame_size": [info["width"], info["height"]],
         "toolkit_version": __version__,
@@ -231,7 +255,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     }
     new = {
         "images": images, "os": np.full(len(fn), os_new), "fn": fn,
-        "phone": phone_all[fn], "geometry": geometry,
+        "phone": phone_all[fn], "geometry": geometry, "landmarks": lips20,
     }
     seg = {"os": np.full(len(align), os_new), "start": align.starts, "end": align.ends,
            "phone": np.array([inventory.index(p) for p in align.phones])}
@@ -242,7 +266,7 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
             sequence_texts=[text],
             provenance={"generator": "toolkit ingest", "toolkit_version": __version__,
                         "synthetic": False, "sources": [entry]},
-            background=bg, background_mouth=bg_mouth, segments=seg,
+            background=bg, background_mouth=bg_mouth, segments=seg, landmarks=lips20,
         )
     else:
         db = _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings)
@@ -253,8 +277,9 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         "samples": int(ok.sum()), "failed_frames": int(len(failed)),
         "failed": [int(i) for i in failed], "failure_reasons": dict(why),
         "background_frames": 0 if bg is None else int(len(bg)),
-        "landmark_source": fp.source, "geometry_source": geometry_source,
-        "video_duration": n / fps, "alignment_duration": align.duration,
+        "landmark_source": source.name, "landmark_default": landmarks is None,
+        "landmark_notice": source.notice, "mouth_landmarks": lips20 is not None,
+        "geometry_source": geometry_source, "video_duration": n / fps, "alignment_duration": align.duration,
         "pose_residual_px": float(np.nanmedian(res[ok])) if ok.any() else float("nan"),
         "database_samples": len(db), "database_sequences": db.n_sequences,
         "warnings": warnings,
@@ -262,29 +287,53 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     return summary
 
 
-def _facial_points(video, landmarks, n, min_confidence, progress) -> FacePoints:
-    """Points of every frame, from the landmarks file or the built-in tracker."""
-    if landmarks is not None:
-        fp = read_landmarks(landmarks, min_confidence=min_confidence)
-        if len(fp) != n:
-            raise IngestError(
-                f"{landmarks}: {len(fp)} frames of landmarks, but the video {video} has {n} "
-                "frames; the landmarks must come from this video, one row per frame"
-            )
+def _facial_points(video, source, n, progress) -> Landmarks:
+    """Points of every frame from ``source``, one row per video frame."""
+    if source.reads_frames:
+        counted = _Counted(bar(iter_frames(video), total=n, desc=f"landmarks ({source.name})",
+                               show=progress, unit="frame"))
+        lm = source.locate(counted)
+        _check_decoded(video, counted.count, n)
     else:
-        tracker = FaceTracker()
-        count = 0
-        for img in bar(iter_frames(video), total=n, desc="tracking the head", show=progress,
-                       unit="frame"):
-            tracker.update(img)
-            count += 1
-        _check_decoded(video, count, n)
-        fp = tracker.result()
-    if not fp.ok.any():
-        why = Counter(r for r in fp.reasons if r).most_common(1)
-        raise IngestError(f"{landmarks or video}: no frame has usable facial points "
-                          f"({why[0][0] if why else 'no face'}); nothing to ingest")
-    return fp
+        lm = source.locate()
+    if len(lm) != n:
+        raise IngestError(
+            f"{lm.path or source.name}: {len(lm)} frames of landmarks, but the video {video} "
+            f"has {n} frames; the landmarks must come from this video, one row per frame"
+        )
+    return lm
+
+
+def _some_face(reasons, where):
+    """Raise unless some frame has no failure reason (the most common reason is named)."""
+    if all(reasons):
+        why = Counter(reasons).most_common(1)
+        raise IngestError(f"{where}: no frame has usable facial points "
+                          f"({why[0][0] if why else 'no frames'}); nothing to ingest")
+
+
+class _Counted:
+    """An iterable of frames that counts what it yielded (to catch a truncated video)."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        self.count = 0
+
+    def __iter__(self):
+        for f in self.frames:
+            self.count += 1
+            yield f
+
+
+def _to_crop(points, pose, size):
+    """Image-pixel points (k, 2) -> pixels of the normalised mouth image (k, 2), float32."""
+    z = to_normalised(points[:, 0] + 1j * points[:, 1], pose, size)
+    return np.stack([z.real, z.imag], axis=1).astype(np.float32)
+
+
+def _jsonable(params: dict) -> dict:
+    return {k: (v if isinstance(v, (str, int, float, bool, type(None))) else repr(v))
+            for k, v in params.items()}
 
 
 def _head_pose(fp: FacePoints, where, size, iod_fraction, smooth):
@@ -384,6 +433,15 @@ def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
                 "end": np.concatenate([a.ends for a in parts]),
                 "phone": np.concatenate([[old.inventory.index(p) for p in a.phones]
                                          for a in parts])}
+    lms = None
+    if old.landmarks is not None or new["landmarks"] is not None:
+        # A sequence whose source gave no mouth points has NaN rows: "unknown".
+        lms = np.concatenate([
+            x if x is not None else np.full((k, 20, 2), np.nan, np.float32)
+            for x, k in ((old.landmarks, len(old)), (new["landmarks"], n_new))])
+        if old.landmarks is None or new["landmarks"] is None:
+            warnings.append("mouth landmarks are stored for only some sequences; the others' "
+                            "rows are NaN (unknown)")
     segments = {k: np.concatenate([np.asarray(oseg[k]), np.asarray(seg[k])]) for k in seg}
     obg, obm = old.background, old.background_mouth
     if bg is not None and obg is not None and bg.shape[1:] != obg.shape[1:]:
@@ -419,5 +477,5 @@ def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
         inventory=old.inventory, sequence_names=list(old.sequence_names) + [name],
         sequence_texts=list(old.sequence_texts) + [text], provenance=prov,
         articulation=art, articulation_names=old.articulation_names,
-        background=bg_all, background_mouth=bm_all, segments=segments,
+        background=bg_all, background_mouth=bm_all, segments=segments, landmarks=lms,
     )

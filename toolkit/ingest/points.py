@@ -1,10 +1,12 @@
-"""Facial points of a recording: the one type every landmark source gives ingest
-(:class:`FacePoints`, one row per video frame), and the error ingest raises.
+"""Facial points of a recording, one row per video frame: :class:`Landmarks`, what every
+landmark source returns (68-point scheme, float ``(x, y)``), and :class:`FacePoints`, the
+stable and lip points that ingest's head-pose fit takes from them (complex ``x + 1j * y``);
+and the error ingest raises.
 
-The sources are the landmark-file readers (:mod:`toolkit.ingest.landmark_files`) and the
-built-in detector and tracker (:mod:`toolkit.ingest.tracker`). All coordinates are complex
-numbers ``x + 1j * y`` in frame pixels (x to the right, y down, origin at the top-left
-pixel's centre).
+The sources are plugins (:mod:`toolkit.ingest.landmarks`): the landmark-file readers
+(:mod:`toolkit.ingest.landmark_files`), the built-in detector and tracker
+(:mod:`toolkit.ingest.tracker`) and dlib's predictor. Coordinates are frame pixels (x to the
+right, y down, origin at the top-left pixel's centre).
 """
 
 from __future__ import annotations
@@ -22,6 +24,48 @@ MIN_CONFIDENCE = 0.75
 
 class IngestError(ToolkitError):
     """A recording cannot be ingested: mismatched alignment or landmarks, no usable face."""
+
+
+@dataclass
+class Landmarks:
+    """Facial points of every frame of one video, in the 68-point scheme
+    (:mod:`toolkit.data.landmarks`), as a landmark source returns them.
+
+    Attributes
+    ----------
+    points : float ndarray of shape (n_frames, 68, 2)
+        ``(x, y)`` in frame pixels; NaN for a point the source does not give and for every
+        point of a frame without a face.
+    confidence : ndarray of shape (n_frames,)
+        0..1, comparable across sources: ingest drops frames below ``--min-confidence``
+        (:data:`MIN_CONFIDENCE` by default). 0 where no face was found.
+    reasons : list of str
+        Why each failed frame failed (``'no face found'``, ...); ``''`` for good frames.
+    source : str
+        Name of the landmark source.
+    mouth_centre : float ndarray of shape (n_frames, 2) or None
+        A mouth-centre estimate, for detectors that place the mouth without lip points.
+    path : str or None
+        The file the points were read from (file readers).
+    info : dict
+        Facts the source reports (JSON-serialisable), e.g. how many faces a frame had.
+    """
+
+    points: np.ndarray
+    confidence: np.ndarray
+    reasons: list
+    source: str
+    mouth_centre: np.ndarray | None = None
+    path: str | None = None
+    info: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return len(self.points)
+
+    @property
+    def found(self) -> np.ndarray:
+        """Frames the source reports no failure for, bool ndarray of shape (n_frames,)."""
+        return np.array([not r for r in self.reasons], bool)
 
 
 @dataclass
@@ -44,7 +88,7 @@ class FacePoints:
         Why each frame failed ('' for good frames).
     confidence : ndarray of shape (n_frames,)
     source : str
-        ``'openface'``, ``'points-csv'`` or ``'detector'``.
+        Name of the landmark source.
     """
 
     stable: np.ndarray

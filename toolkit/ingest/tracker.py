@@ -1,5 +1,5 @@
-"""The built-in face detector and head tracker: facial points of every frame of a video
-when no landmark file is given, as :class:`~toolkit.ingest.points.FacePoints`.
+"""The built-in face detector and head tracker (the landmark source ``lbp``): eyes, nose and
+mouth centre of every frame of a video, as :class:`~toolkit.ingest.points.Landmarks`.
 
 Detection: scikit-image's LBP frontal-face cascade finds the face in the first frame where
 there is one; the eyes are the best level pair of dark blobs with bright sclera beside them
@@ -14,6 +14,13 @@ fails ("head tracking lost") when fewer than 40% of the points follow the fit; t
 resumes from the last good pose, so the head is found again when it returns. Tracking
 against one reference frame, not frame to frame, means the pose does not drift.
 
+In the 68-point scheme the eye centres fill both corners of their eye (36 and 39, 42 and 45),
+the nose is point 30 and the mouth centre is ``Landmarks.mouth_centre``; no lip points are
+given (the mouth is placed once, then moves rigidly with the head). The confidence is the
+fraction ``f`` of tracked points that agree with the fit, mapped piecewise linearly so that
+the acceptance limit :data:`MIN_INLIER_FRACTION` is 0.75 (ingest's default threshold) and 1
+stays 1: ``0.75 f / 0.4`` below it, ``0.75 + 0.25 (f - 0.4) / 0.6`` above.
+
 All coordinates are complex numbers ``x + 1j * y``.
 """
 
@@ -21,7 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit.ingest.points import FacePoints
+from toolkit.data.landmarks import EYE_CORNERS_LEFT, EYE_CORNERS_RIGHT, N_POINTS, NOSE_TIP
+from toolkit.ingest.points import Landmarks
 from toolkit.ingest.pose import DEFAULT_MOUTH_DROP
 
 #: Face-box proportions of scikit-image's LBP frontal-face cascade, measured on the
@@ -260,19 +268,27 @@ class FaceTracker:
         b3 = np.vstack([b, [0, 0, 1]])
         return (a3 @ b3)[:2], conf
 
-    def result(self) -> FacePoints:
+    def result(self) -> Landmarks:
+        """The points of every frame seen so far (see the module docstring)."""
         n = len(self._rows)
-        stable = np.full((n, 3), np.nan, complex)
-        mouth = np.full(n, np.nan, complex)
+        pts = np.full((n, N_POINTS, 2), np.nan)
+        mouth = np.full((n, 2), np.nan)
         conf = np.zeros(n)
-        ok = np.zeros(n, bool)
         reasons = []
         for i, (lm, c, why) in enumerate(self._rows):
-            conf[i] = c
+            conf[i] = tracker_confidence(c)
             reasons.append(why)
             if lm is not None:
-                stable[i] = lm[:3]
-                mouth[i] = lm[3]
-                ok[i] = True
-        return FacePoints(stable=stable, left_idx=(0,), right_idx=(1,), ok=ok, reasons=reasons,
-                          confidence=conf, source="detector", mouth=mouth, info=dict(self.info))
+                for z, cols in ((lm[0], EYE_CORNERS_LEFT), (lm[1], EYE_CORNERS_RIGHT),
+                                (lm[2], (NOSE_TIP,))):
+                    pts[i, list(cols)] = z.real, z.imag
+                mouth[i] = lm[3].real, lm[3].imag
+        return Landmarks(points=pts, confidence=conf, reasons=reasons, source="lbp",
+                         mouth_centre=mouth, info=dict(self.info))
+
+
+def tracker_confidence(fraction: float) -> float:
+    """The inlier fraction as a confidence in [0, 1]: :data:`MIN_INLIER_FRACTION` -> 0.75."""
+    f = float(np.clip(fraction, 0.0, 1.0))
+    lim = MIN_INLIER_FRACTION
+    return 0.75 * f / lim if f < lim else 0.75 + 0.25 * (f - lim) / (1.0 - lim)

@@ -18,7 +18,7 @@ from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import ConfigError
 from toolkit.speaker import articulation as art
 from toolkit.speaker.durations import pad_to, time_sentence
-from toolkit.speaker.render import DEFAULT_SUPERSAMPLE, draw_jitter, render_clean
+from toolkit.speaker.render import DEFAULT_SUPERSAMPLE, draw_jitter, mouth_landmarks, render_clean
 from toolkit.speaker.text import random_text
 
 BACKGROUND_SECONDS = 10.0
@@ -124,8 +124,9 @@ def make_corpus(out, minutes: float = 10.0, fps: float = 25.0, size: int = 64, s
     Returns
     -------
     toolkit.data.database.Database
-        With images, labels, geometry, the true articulation, phone alignments, sentences,
-        the background sequence and provenance (``synthetic: True``).
+        With images, labels, geometry, the true articulation, the mouth landmarks of the lip
+        model (:func:`toolkit.speaker.render.mouth_landmarks`), phone alignments,
+        sentences, the background sequence and provenance (``synthetic: True``).
     """
     from toolkit import __version__
     from toolkit.data.database import Database
@@ -143,6 +144,7 @@ def make_corpus(out, minutes: float = 10.0, fps: float = 25.0, size: int = 64, s
     images = np.empty((n_total, size, size, 3), np.uint8)
     geometry = np.empty((n_total, 2), np.float32)
     articulation = np.empty((n_total, art.N_PARAMS), np.float32)
+    landmarks = np.empty((n_total, 20, 2), np.float32)
     os_ = np.empty(n_total, np.int32)
     fn = np.empty(n_total, np.int32)
     phone = np.empty(n_total, np.int16)
@@ -159,8 +161,10 @@ def make_corpus(out, minutes: float = 10.0, fps: float = 25.0, size: int = 64, s
             centres = (np.arange(n) + 0.5) / fps
             params = art.trajectory(timed.phones, timed.stress, timed.starts, timed.ends,
                                     centres, rng)
-            _, geometry[sl] = render_clean(params, size, draw_jitter(n, size, rng),
-                                           DEFAULT_SUPERSAMPLE, out=images[sl])
+            jitter = draw_jitter(n, size, rng)
+            _, geometry[sl] = render_clean(params, size, jitter, DEFAULT_SUPERSAMPLE,
+                                           out=images[sl])
+            landmarks[sl] = mouth_landmarks(params, size, jitter)
             _illuminate(images[sl], rng)
             articulation[sl] = params
             labels = np.array([index[p] for p in timed.phones], np.int16)
@@ -198,7 +202,7 @@ def make_corpus(out, minutes: float = 10.0, fps: float = 25.0, size: int = 64, s
         provenance=provenance, articulation=articulation,
         articulation_names=art.ARTICULATION_NAMES, background=background,
         background_mouth=background_mouth,
-        segments={k: np.concatenate(v) for k, v in seg.items()},
+        segments={k: np.concatenate(v) for k, v in seg.items()}, landmarks=landmarks,
     )
     if out is not None:
         db.save(out)

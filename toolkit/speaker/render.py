@@ -92,6 +92,76 @@ def mouth_shape(params) -> dict:
     }
 
 
+#: Where the 20 mouth points of the 68-point scheme sit on the model's lip contours: the
+#: abscissa ``u`` (-1 image-left corner, +1 image-right corner) along the outer contour of
+#: points 48-59 (upper lip left to right, then lower lip right to left), and along the inner
+#: contour of points 60-67, in units of that contour's half width.
+OUTER_U = (-1.0, -2 / 3, -1 / 3, 0.0, 1 / 3, 2 / 3, 1.0, 2 / 3, 1 / 3, 0.0, -1 / 3, -2 / 3)
+INNER_U = (-1.0, -0.5, 0.0, 0.5, 1.0, 0.5, 0.0, -0.5)
+
+
+def mouth_points(params) -> np.ndarray:
+    """The 20 mouth points (48-67 of the 68-point scheme) of the model's lips, exactly.
+
+    The points lie on the contours the renderer fills (:func:`mouth_layers`): point 48 is
+    the outer left corner ``(0.5 - width / 2, y_co)``, 54 the outer right one, 49-53 the
+    upper lip's outer contour (with its Cupid's bow) at the abscissae :data:`OUTER_U`, 51
+    at the midline (``y_uo``), 55-59 the lower lip's outer contour (57 at the midline,
+    ``y_lo``); 60 and 64 are the inner corners ``(0.5 -+ inner_width / 2, y_ci)``, 61-63
+    the upper inner contour (62 at ``y_ui``), 65-67 the lower one (66 at ``y_li``), at
+    :data:`INNER_U`. So the outer height 57 - 51 is the stored mouth height, 54 - 48 the
+    width, and 66 - 62 the lip opening ``gap``.
+
+    Parameters
+    ----------
+    params : array of shape (n, 6)
+
+    Returns
+    -------
+    ndarray of shape (n, 20, 2)
+        ``(x, y)`` in relative mouth coordinates (see the module docstring).
+    """
+    s = mouth_shape(params)
+    n = len(s["width"])
+    half = s["width"][:, None] / 2
+    u = np.asarray(OUTER_U)
+    x_o = 0.5 + u[None] * half
+    up_o = s["y_co"][:, None] + (s["y_uo"] - s["y_co"])[:, None] * _arch(u, s["e_uo"]) * _bow(u)
+    lo_o = s["y_co"][:, None] + (s["y_lo"] - s["y_co"])[:, None] * _arch(u, s["e_lo"])
+    y_o = np.where(np.arange(12)[None] <= 6, up_o, lo_o)
+    v = np.asarray(INNER_U)
+    xi = v[None] * s["inner_width"][:, None] / 2
+    up_i, lo_i = _inner(s, xi)
+    y_i = np.where(np.arange(8)[None] <= 4, up_i, lo_i)
+    out = np.empty((n, 20, 2))
+    out[:, :12, 0], out[:, :12, 1] = x_o, y_o
+    out[:, 12:, 0], out[:, 12:, 1] = 0.5 + xi, y_i
+    return out
+
+
+def mouth_landmarks(params, size: int, jitter=None) -> np.ndarray:
+    """The 20 mouth points of :func:`mouth_points` in pixels of rendered mouth images.
+
+    Parameters
+    ----------
+    params : array of shape (n, 6)
+    size : int
+    jitter : array of shape (n, 4), optional
+        The residual pose the images were rendered with (see :func:`render_clean`).
+
+    Returns
+    -------
+    ndarray of shape (n, 20, 2), float32
+        Pixel coordinates (pixel centres at integers), through the very map the painter
+        uses, so each point lies where the rendered contour is.
+    """
+    p = np.atleast_2d(np.asarray(params, dtype=float))
+    if jitter is None:
+        jitter = np.tile([0.0, 0.0, 1.0, 0.0], (len(p), 1))
+    matrix = pose_matrix(jitter_pose(np.asarray(jitter, float), size), size)
+    return _to_pixels(mouth_points(p), matrix, size).astype(np.float32)
+
+
 def _arch(u, e):
     """(1 - u^2)^e for u of shape (m,) and exponents e of shape (n,): shape (n, m)."""
     return np.power(np.clip(1.0 - u[None, :] ** 2, 0.0, 1.0), e[:, None])

@@ -47,11 +47,20 @@ def _check_database(seed):
         flat @ rng.normal(size=(flat.shape[1], 4)) / 8.0
 
 
-def _landmarks(geometry, size):
-    """Points on the ellipse of each frame's mouth height and width, centred in the crop."""
-    angle = np.linspace(0, 2 * np.pi, N_LANDMARKS, endpoint=False)
+def _landmarks(geometry, phones, size):
+    """The 20 mouth points (48-67) of each frame: outer contour on the ellipse of the mouth
+    height and width, inner contour 0.8 as wide, its gap the height less 3 pixels (at least
+    2), and the lips closed (gap 0) on bilabials, as in speech."""
     h, w = geometry[:, :1], geometry[:, 1:2]
-    return np.stack([size / 2 + w / 2 * np.cos(angle), size / 2 + h / 2 * np.sin(angle)], axis=2)
+    u = np.array([-1, -2 / 3, -1 / 3, 0, 1 / 3, 2 / 3, 1, 2 / 3, 1 / 3, 0, -1 / 3, -2 / 3])
+    v = np.array([-1, -0.5, 0, 0.5, 1, 0.5, 0, -0.5])
+    side_o = np.where(np.arange(12) <= 6, -1.0, 1.0)
+    side_i = np.where(np.arange(8) <= 4, -1.0, 1.0)
+    gap = np.maximum(h - 3.0, 2.0) * ~np.isin(np.asarray(phones), ("P", "B", "M"))[:, None]
+    c = size / 2
+    outer = np.stack([c + u * w / 2, c + side_o * h / 2 * np.sqrt(1 - u ** 2)], axis=2)
+    inner = np.stack([c + 0.8 * v * w / 2, c + side_i * gap / 2 * np.sqrt(1 - v ** 2)], axis=2)
+    return np.concatenate([outer, inner], axis=1)
 
 
 def _audio(geometry, fps):
@@ -67,7 +76,8 @@ def make_check_pairs(seed: int = 0) -> tuple[SequencePair, SequencePair]:
     The recording is 40 frames (16 x 16 mouths, 25 fps) of a small random database; the
     synthesis takes stretches of the other recordings and of this one shifted, with skips
     and repeated frames, as a selection does. Both pairs carry every input: images,
-    geometry, landmarks, articulation, audio, features and a selection time.
+    geometry, mouth landmarks (lips closed on bilabials), articulation, audio, features, a
+    selection time and the recorded frames' phones.
 
     Returns
     -------
@@ -92,8 +102,8 @@ def make_check_pairs(seed: int = 0) -> tuple[SequencePair, SequencePair]:
         p = SequencePair.from_database(db, rec, selected, features=features,
                                        select_seconds=0.05)
         return dataclasses.replace(
-            p, rec_landmarks=_landmarks(p.rec_geometry, 16),
-            syn_landmarks=_landmarks(p.syn_geometry, 16),
+            p, rec_landmarks=_landmarks(p.rec_geometry, db.phones[rec], 16),
+            syn_landmarks=_landmarks(p.syn_geometry, db.phones[selected], 16),
             audio=_audio(p.rec_geometry, db.fps), audio_rate=float(AUDIO_RATE))
 
     return pair(rec), pair(syn)
