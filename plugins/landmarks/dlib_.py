@@ -15,7 +15,9 @@ Per frame, in order:
 2. **Tracking** between detections: the box of the last detection is moved by the similarity
    transform that takes that frame's stable points (eye corners 36, 39, 42, 45 and the nose
    27-35) to the previous frame's, so the box sits on the face as the detector placed it.
-3. **Shape**: the 68-point predictor in the box, on the full-resolution frame.
+3. **Shape**: the 68-point predictor in the box, on the full-resolution frame's region
+   around it enlarged (bilinear) so the box is about 400 pixels: dlib returns whole pixels,
+   so this gives the points to a quarter of a frame pixel on a 100-pixel face.
 4. **Degradation**: the stable points are fitted to those of the last detection by a
    similarity; the frame is degraded when their RMS misfit exceeds ``max_drift`` inter-ocular
    distances, or when the upper face (a grey patch spanning the eyes and nose, warped by that
@@ -51,6 +53,9 @@ MODEL_FILE = "shape_predictor_68_face_landmarks.dat"
 STABLE = (36, 39, 42, 45) + tuple(range(27, 36))
 #: Face box side (pixels) the local re-detection scales the region to.
 LOCAL_BOX = 100.0
+#: Face box side (pixels) the shape predictor sees (dlib gives whole pixels: a larger box
+#: gives finer points).
+SHAPE_BOX = 400.0
 
 _loaded: dict = {}
 
@@ -227,9 +232,26 @@ class Dlib68(LandmarkSource):
 
     @staticmethod
     def _shape(dlib, predictor, gray, box):
-        rect = dlib.rectangle(*(int(round(v)) for v in box))
-        s = predictor(gray, rect)
-        return np.array([[s.part(k).x, s.part(k).y] for k in range(N_POINTS)], float)
+        """The 68 points in ``box``, to sub-pixel precision: dlib returns whole pixels, so
+        the predictor runs on the region around the box enlarged to a :data:`SHAPE_BOX`
+        pixel box (bilinear), and the points are mapped back."""
+        import cv2
+
+        l, t, r, b = box
+        side = max(r - l, b - t, 1.0)
+        f = float(np.clip(SHAPE_BOX / side, 1.0, 4.0))
+        h, w = gray.shape
+        x0, y0 = int(max(0, np.floor(l - side / 2))), int(max(0, np.floor(t - side / 2)))
+        x1, y1 = int(min(w, np.ceil(r + side / 2) + 1)), int(min(h, np.ceil(b + side / 2) + 1))
+        region = gray[y0:y1, x0:x1]
+        if f > 1.0:
+            region = cv2.resize(region, None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR)
+        # cv2.resize maps pixel centres by x' = (x + 0.5) f - 0.5.
+        rect = dlib.rectangle(*(int(round((v - o + 0.5) * f - 0.5))
+                                for v, o in ((l, x0), (t, y0), (r, x0), (b, y0))))
+        s = predictor(np.ascontiguousarray(region), rect)
+        p = np.array([[s.part(k).x, s.part(k).y] for k in range(N_POINTS)], float)
+        return (p + 0.5) / f - 0.5 + [x0, y0]
 
     # -- one frame -----------------------------------------------------------------------
     def _frame(self, dlib, detector, predictor, gray, track):

@@ -6,7 +6,8 @@ these readers:
 * **OpenFace 2.0** ``FeatureExtraction`` CSV: columns ``frame, face_id, timestamp,
   confidence, success, x_0..x_67, y_0..y_67`` (header names may carry leading spaces, as
   OpenFace writes them; other columns are ignored): all 68 points. A frame is *failed* when
-  ``success`` is 0 (ingest also drops frames whose ``confidence`` is below its threshold).
+  ``success`` is 0 (its points are NaN: OpenFace writes zeros there; ingest also drops
+  frames whose ``confidence`` is below its threshold).
   When a frame has several faces, the most confident row is used.
 * **Named points** CSV, one row per frame, a header line, these columns (``_x`` and ``_y``
   of each point):
@@ -132,8 +133,9 @@ def read_openface_csv(path) -> Landmarks:
     _check_consecutive(path, frame[keep])
     pts = np.stack([xs[keep], ys[keep]], axis=2)
     conf, succ = conf[keep], succ[keep]
-    reasons = ["tracker reports no success" if (np.isfinite(s) and s == 0) else ""
-               for s in succ]
+    failed = np.isfinite(succ) & (succ == 0)
+    pts[failed] = np.nan  # OpenFace writes zeros where it found no face
+    reasons = ["tracker reports no success" if f else "" for f in failed]
     lm = Landmarks(points=pts, confidence=np.nan_to_num(conf, nan=0.0),
                    reasons=_no_points(pts, reasons), source="openface-csv", path=str(path),
                    info={"faces_per_frame_max":

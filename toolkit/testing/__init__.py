@@ -1,9 +1,10 @@
 """Conformance checks for plugin authors, modelled on scikit-learn's ``check_estimator``.
 
-``check_feature_extractor``, ``check_selector`` and ``check_metric`` run every guarantee a
-plugin must keep; ``parametrize_with_checks`` turns them into one pytest test per check, whose
-id is the check's name, so a failing guarantee can be rerun alone. A third-party package runs
-exactly the checks the built-in plugins pass.
+``check_feature_extractor``, ``check_selector``, ``check_metric`` and
+``check_landmark_source`` run every guarantee a plugin must keep; ``parametrize_with_checks``
+turns them into one pytest test per check, whose id is the check's name, so a failing
+guarantee can be rerun alone. A third-party package runs exactly the checks the built-in
+plugins pass.
 """
 
 from __future__ import annotations
@@ -18,6 +19,10 @@ _LAZY = {
     "check_metric": "toolkit.testing.metrics",
     "metric_checks": "toolkit.testing.metrics",
     "make_check_pairs": "toolkit.testing.metrics",
+    "check_landmark_source": "toolkit.testing.landmarks",
+    "landmark_source_checks": "toolkit.testing.landmarks",
+    "check_video": "toolkit.testing.landmarks",
+    "check_video_points": "toolkit.testing.landmarks",
     "parametrize_with_checks": "toolkit.testing._parametrize",
     "random_database": "toolkit.testing.fixtures",
 }

@@ -12,7 +12,7 @@ import unittest
 #: Libraries a plugin module must not import at module level (``toolkit plugins`` and
 #: ``toolkit --help`` import every plugin module; these cost seconds or need a GPU stack).
 HEAVY_MODULES = ("torch", "tensorflow", "jax", "umap", "numba", "pynndescent", "matplotlib",
-                 "cv2", "h5py", "av", "skimage")
+                 "cv2", "h5py", "av", "skimage", "dlib")
 
 
 def heavy_imports_of(module: str) -> list[str]:

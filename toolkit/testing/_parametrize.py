@@ -2,7 +2,9 @@
 
 Feature extractors get :func:`toolkit.testing.features.feature_checks`; selectors (anything
 with a ``select`` method) get :func:`toolkit.testing.selectors.selector_checks`; metrics
-(a ``score`` method and ``needs``) get :func:`toolkit.testing.metrics.metric_checks`. The test
+(a ``score`` method and ``needs``) get :func:`toolkit.testing.metrics.metric_checks`;
+landmark sources (a ``locate`` method) get
+:func:`toolkit.testing.landmarks.landmark_source_checks`. The test
 id is the check's name (prefixed by the plugin's name when several plugins are given), so
 ``pytest -k check_pickle_round_trip`` reruns one guarantee alone. A check that does not apply
 to a plugin (a selector check for exact selectors only, say) raises ``unittest.SkipTest``,
@@ -27,12 +29,17 @@ def _checks_for(obj):
         from toolkit.testing.metrics import metric_checks
 
         return list(metric_checks(obj))
+    if callable(getattr(obj, "locate", None)):
+        from toolkit.testing.landmarks import landmark_source_checks
+
+        return list(landmark_source_checks(obj))
     if callable(getattr(obj, "transform", None)) and callable(getattr(obj, "fit", None)):
         from toolkit.testing.features import feature_checks
 
         return list(feature_checks(obj))
     raise TypeError(f"parametrize_with_checks: {obj!r} is neither a feature extractor "
-                    "(fit/transform), a selector (select) nor a metric (score, needs)")
+                    "(fit/transform), a selector (select), a metric (score, needs) nor a "
+                    "landmark source (locate)")
 
 
 def parametrize_with_checks(objs, *, expected_failed_checks=None):
@@ -41,8 +48,8 @@ def parametrize_with_checks(objs, *, expected_failed_checks=None):
     Parameters
     ----------
     objs : sequence of plugin instances or classes
-        Feature extractors, selectors and/or metrics; a class is instantiated with its
-        defaults.
+        Feature extractors, selectors, metrics and/or landmark sources; a class is
+        instantiated with its defaults.
     expected_failed_checks : dict or callable, optional
         ``{"check_name": "reason"}`` applied to every object, or a function of the object
         returning such a dict. Those checks are marked ``xfail`` with the reason.
