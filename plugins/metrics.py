@@ -1,7 +1,7 @@
 """The built-in metrics: one plugin per score, in spaces that do not depend on the feature
 space under test (pixels, SSIM, mouth geometry, mouth landmarks, true articulation,
-smoothness against the recording), plus the source's feature-space distance (not comparable across feature spaces)
-and the selection's timings.
+smoothness against the recording), plus the source's feature-space distance (not comparable
+across feature spaces) and the selection's timings.
 
 Registered in ``toolkit.metrics`` through pyproject.toml and built from the public helpers
 of :mod:`toolkit.evaluation.metrics` only, exactly as a third-party metric is.

@@ -43,8 +43,9 @@ NEED_FIELDS = {
 
 #: Order of the built-in metrics in results and reports; other metrics follow by name.
 DEFAULT_ORDER = ("pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr", "width_corr",
-                 "lmd", "lip_closure_error", "articulation_rmse", "jumps_per_s", "mean_run", "change_mean_ratio",
-                 "change_p95_ratio", "feature_distance", "select_seconds", "rtf")
+                 "lmd", "lip_closure_error", "articulation_rmse", "jumps_per_s", "mean_run",
+                 "change_mean_ratio", "change_p95_ratio", "feature_distance", "select_seconds",
+                 "rtf")
 
 
 class MetricInputError(ToolkitError, ValueError):
