@@ -25,8 +25,9 @@ their own annotations.
 **Speed**: a 640x480, 25 fps video of scikit-image's astronaut moved by known similarity
 transforms (the face about 170 pixels wide) is ingested end to end with the default source
 (``dlib68``: decoding twice, landmarks, pose, mouth crops, geometry, the background frames,
-writing the database); the time of a shorter clip is extrapolated to 10 minutes (ingest is
-linear in the frames). The target is 10 minutes of video in at most 10 minutes.
+writing the database). The clip lasts ``$TOOLKIT_BENCH_INGEST_SECONDS`` (default 60 s); a
+shorter clip than 10 minutes is extrapolated to 10 minutes (ingest is linear in the frames).
+The target is 10 minutes of video in at most 10 minutes.
 """
 
 from __future__ import annotations
@@ -225,7 +226,8 @@ def test_bench_ingest_with_dlib68_640x480(benchmark, video):
     assert s["samples"] >= 0.99 * n and s["mouth_landmarks"]
     per_frame = seconds / n
     ten_minutes = per_frame * 600 * FPS
+    how = "" if SECONDS >= 600 else " (extrapolated)"
     print(f"\ningest with dlib68: {n} frames of {W}x{H} ({SECONDS:g} s of video) in "
-          f"{seconds:.1f} s, {1 / per_frame:.1f} frames/s; 10 minutes of video would take "
-          f"{ten_minutes / 60:.1f} minutes (extrapolated)")
+          f"{seconds:.1f} s, {1 / per_frame:.1f} frames/s; 10 minutes of video take "
+          f"{ten_minutes / 60:.1f} minutes{how}")
     assert ten_minutes <= 600
