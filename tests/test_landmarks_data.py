@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from toolkit.data.database import SCHEMA_VERSION, Database, load_database
+from toolkit.data.database import SCHEMA_VERSION, load_database
 from toolkit.data.landmarks import MOUTH_POINTS, inner_gap, mouth_row, mouth_width
 from toolkit.errors import DatabaseError
 from toolkit.evaluation import metrics

@@ -220,7 +220,7 @@ def provided_inputs(db, *, features: bool = True, timing: bool = True) -> frozen
     have = {"images", "geometry", "phones"}
     if db.articulation is not None:
         have.add("articulation")
-    if getattr(db, "landmarks", None) is not None:
+    if db.landmarks is not None:
         have.add("landmarks")
     if features:
         have.add("features")

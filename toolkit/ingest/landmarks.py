@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
