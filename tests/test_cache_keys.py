@@ -174,5 +174,8 @@ def test_centring_on_the_candidates_keeps_the_distances():
     for i in (1, 2):
         a, b = lat.candidates(i - 1), lat.candidates(i)
         want = np.linalg.norm(X[a][:, None] - X[b][None], axis=-1)
+        # a natural continuation is free (continuation = "free"): no f is charged there
+        natural = (os_[a][:, None] == os_[b][None]) & (fn[b][None] - fn[a][:, None] == 1)
+        want[natural] = 0.0
         _, _, f = lat.concat_costs(i, parts=True)
         np.testing.assert_allclose(f, want, rtol=1e-4, atol=1e-3)

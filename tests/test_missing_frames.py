@@ -21,11 +21,7 @@ from toolkit.testing import random_database
 
 def drop_frames(db, os_, frames):
     """``db`` without the samples of sequence ``os_`` whose frame numbers are in ``frames``."""
-    keep = ~((db.os == os_) & np.isin(db.fn, list(frames)))
-    art = None if db.articulation is None else db.articulation[keep]
-    return dataclasses.replace(db, images=db.images[keep], os=db.os[keep], fn=db.fn[keep],
-                               phone=db.phone[keep], geometry=db.geometry[keep],
-                               articulation=art, path=None)
+    return db.take(~((db.os == os_) & np.isin(db.fn, list(frames))))
 
 
 def test_context_of_a_sample_is_taken_by_frame_number_with_silence_at_missing_frames():

@@ -50,6 +50,7 @@ Writes go to a temporary file beside the target and are renamed into place.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import re
@@ -128,6 +129,20 @@ class Database:
         if self.landmarks is not None:
             self.landmarks = np.asarray(self.landmarks, dtype=np.float32)
         self.validate()
+
+    #: The attributes that hold one row per sample (optional ones may be None).
+    PER_SAMPLE = ("images", "os", "fn", "phone", "geometry", "articulation", "landmarks")
+
+    def take(self, index) -> "Database":
+        """A database of the samples ``index`` (indices or a boolean mask), in memory.
+
+        Every per-sample array (:attr:`PER_SAMPLE`) is subset alike; sequences,
+        alignments, background and provenance are kept. The result has no ``path``.
+        """
+        index = np.asarray(index)
+        sub = {k: None if getattr(self, k) is None else getattr(self, k)[index]
+               for k in self.PER_SAMPLE}
+        return dataclasses.replace(self, **sub, path=None)
 
     # --- basic facts ----------------------------------------------------------------
     def __len__(self):

@@ -344,5 +344,6 @@ def check_landmark_source(source_or_class, entry_point_name=None, *,
     AssertionError
         Listing every unexpected failure, with its message.
     """
-    return run_checks(landmark_source_checks(source_or_class, entry_point_name),
-                      type(_instance(source_or_class)).__name__, expected_failed_checks)
+    results = run_checks(landmark_source_checks(source_or_class, entry_point_name),
+                         type(_instance(source_or_class)).__name__, expected_failed_checks)
+    return [r.name for r in results if r.status == "passed"]
