@@ -8,7 +8,7 @@ import wave
 import numpy as np
 import pytest
 
-from toolkit.animate.tts import ESPEAK_TO_ARPABET, _chunks, _map_events, synthesize
+from toolkit.speech.tts import ESPEAK_TO_ARPABET, _chunks, _map_events, synthesize
 from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import ToolkitError
 

@@ -2,6 +2,8 @@
 
 Reading (:func:`read_video_info`, :func:`iter_frames`, :func:`read_mp4`) takes any container
 and codec FFmpeg knows; an unreadable file is a one-line :class:`VideoError` naming it.
+:func:`read_audio` reads the sound of a video (time 0 is its first frame) or of an audio file
+(WAV, FLAC, MP3, ...) as float mono samples at the file's own rate.
 Writing (:func:`write_mp4`) makes an MP4 of rendered frames with their speech (H.264 + AAC,
 in sync), atomically.
 
@@ -143,6 +145,66 @@ def read_mp4(path, with_frames: bool = True) -> dict:
             out["audio_start"] = first
     out["duration"] = out["n_frames"] / out["fps"]
     return out
+
+
+def read_audio(path) -> tuple:
+    """The sound of an audio or video file: float32 mono samples and their rate.
+
+    Channels are averaged. In a file with a video stream, sample 0 is at the time of the
+    first video frame: sound that starts later is preceded by silence, sound before it is
+    cut (FFmpeg's decoders already drop an encoder's priming samples).
+
+    Returns
+    -------
+    samples : ndarray of shape (n_samples,), float32 in [-1, 1]
+    sample_rate : int
+
+    Raises
+    ------
+    VideoError
+        The file is missing, unreadable, or has no audio stream.
+    """
+    import av
+
+    if not Path(path).is_file():
+        raise VideoError(f"{path}: no such audio or video file")
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, ValueError) as e:
+        raise VideoError(f"{path}: cannot read the sound (not an audio or video file, or a "
+                         f"format FFmpeg does not know): {e}") from None
+    try:
+        if not container.streams.audio:
+            raise VideoError(f"{path}: the file has no sound track (no audio stream)")
+        stream = container.streams.audio[0]
+        rate = int(stream.codec_context.sample_rate or stream.rate or 0)
+        if rate <= 0:
+            raise VideoError(f"{path}: the audio stream does not state its sample rate")
+        video_start = None
+        if container.streams.video:
+            vs = container.streams.video[0]
+            if vs.start_time is not None:
+                video_start = float(vs.start_time * vs.time_base)
+        to_mono = av.AudioResampler(format="flt", layout="mono", rate=rate)
+        chunks, first = [], None
+        try:
+            for frame in container.decode(stream):
+                if first is None and frame.pts is not None:
+                    first = float(frame.pts * frame.time_base)
+                for out in to_mono.resample(frame):
+                    chunks.append(out.to_ndarray().reshape(-1))
+            for out in to_mono.resample(None):
+                chunks.append(out.to_ndarray().reshape(-1))
+        except av.error.FFmpegError as e:
+            raise VideoError(f"{path}: the sound is damaged, decoding stopped: {e}") from None
+    finally:
+        container.close()
+    samples = np.concatenate(chunks).astype(np.float32) if chunks else np.zeros(0, np.float32)
+    if video_start is not None and first is not None:
+        shift = int(round((first - video_start) * rate))
+        samples = (np.concatenate([np.zeros(shift, np.float32), samples]) if shift > 0
+                   else samples[-shift:])
+    return samples, rate
 
 
 # ------------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Phone alignments: read what forced aligners write, validate it, sample it at a frame rate.
+"""Phone alignments: read what forced aligners write, validate it, sample it at a frame rate,
+and write it back as TextGrid, HTK or CSV.
 
 Three formats give the same in-memory :class:`Alignment`:
 
@@ -7,6 +8,9 @@ Three formats give the same in-memory :class:`Alignment`:
   name; ``phone`` and any case also match), or the only interval tier, or the one asked for.
 * HTK label files: ``start end label`` per line, times in units of 100 ns.
 * CSV: ``start,end,phone`` per line, times in seconds, an optional header line.
+
+:func:`textgrid` writes interval tiers (the forced aligner's ``words`` and ``phones``) as a
+TextGrid that Praat and these readers open.
 
 Labels are normalised by :func:`toolkit.data.phones.normalise_label` (stress digits, case, the
 aligner spellings of silence and pauses). Every malformed input raises
@@ -117,23 +121,71 @@ class Alignment:
 
     def to_textgrid(self, tier: str = "phones", short: bool = False) -> str:
         """Praat TextGrid text, long form by default, one interval tier."""
-        n = len(self)
-        x1 = self.duration
-        if short:
-            rows = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "",
-                    "0", f"{x1!r}", "<exists>", "1", '"IntervalTier"', f'"{tier}"',
-                    "0", f"{x1!r}", str(n)]
-            for s, e, p in zip(self.starts, self.ends, self.phones):
-                rows += [f"{float(s)!r}", f"{float(e)!r}", f'"{p}"']
-            return "\n".join(rows) + "\n"
-        rows = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "",
-                "xmin = 0 ", f"xmax = {x1!r} ", "tiers? <exists> ", "size = 1 ", "item []: ",
-                "    item [1]:", '        class = "IntervalTier" ', f'        name = "{tier}" ',
-                "        xmin = 0 ", f"        xmax = {x1!r} ", f"        intervals: size = {n} "]
-        for i, (s, e, p) in enumerate(zip(self.starts, self.ends, self.phones), 1):
-            rows += [f"        intervals [{i}]:", f"            xmin = {float(s)!r} ",
-                     f"            xmax = {float(e)!r} ", f'            text = "{p}" ']
-        return "\n".join(rows) + "\n"
+        return textgrid([(tier, self.starts, self.ends, self.phones)], short=short)
+
+
+def textgrid(tiers, duration: float | None = None, short: bool = False) -> str:
+    """Praat TextGrid text (long form by default) of one or more interval tiers.
+
+    Parameters
+    ----------
+    tiers : sequence of (name, starts, ends, labels)
+        Interval tiers in order, times in seconds. A tier's intervals must be in time order
+        and must not overlap; gaps (and the time up to ``duration``) become intervals with an
+        empty label, as Praat and the Montreal Forced Aligner write them.
+    duration : float, optional
+        End of the TextGrid (default: the latest interval end).
+    short : bool
+        Praat's short text form instead of the long one.
+
+    Raises
+    ------
+    AlignmentError
+        Intervals out of order, overlapping or reversed (naming the tier and interval).
+    """
+    filled = []
+    x1 = max([float(e[-1]) for _, _, e, _ in tiers if len(e)] + [float(duration or 0.0)])
+    for name, starts, ends, labels in tiers:
+        rows, t = [], 0.0
+        for k, (s0, e0, lab) in enumerate(zip(starts, ends, labels), 1):
+            s0, e0 = float(s0), float(e0)
+            if e0 <= s0 or s0 < t - TOLERANCE:
+                raise AlignmentError(f"tier {name!r}, interval {k} ({lab!r}, {s0}..{e0} s): "
+                                     "intervals must be in time order, not overlap, and last "
+                                     "longer than zero")
+            if s0 > t + TOLERANCE:
+                rows.append((t, s0, ""))
+            rows.append((max(s0, t) if rows else s0, e0, str(lab)))
+            t = e0
+        if not rows:
+            rows.append((0.0, x1, ""))
+        elif t < x1 - TOLERANCE:
+            rows.append((t, x1, ""))
+        rows[0] = (0.0,) + rows[0][1:]
+        rows[-1] = rows[-1][:1] + (x1,) + rows[-1][2:]
+        filled.append((name, rows))
+
+    def q(text):
+        return '"' + text.replace('"', '""') + '"'
+
+    if short:
+        out = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", "0", repr(x1),
+               "<exists>", str(len(filled))]
+        for name, rows in filled:
+            out += ['"IntervalTier"', q(name), "0", repr(x1), str(len(rows))]
+            for s0, e0, lab in rows:
+                out += [repr(float(s0)), repr(float(e0)), q(lab)]
+        return "\n".join(out) + "\n"
+    out = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", "xmin = 0 ",
+           f"xmax = {x1!r} ", "tiers? <exists> ", f"size = {len(filled)} ", "item []: "]
+    for i, (name, rows) in enumerate(filled, 1):
+        out += [f"    item [{i}]:", '        class = "IntervalTier" ', f"        name = {q(name)} ",
+                "        xmin = 0 ", f"        xmax = {x1!r} ",
+                f"        intervals: size = {len(rows)} "]
+        for k, (s0, e0, lab) in enumerate(rows, 1):
+            out += [f"        intervals [{k}]:", f"            xmin = {float(s0)!r} ",
+                    f"            xmax = {float(e0)!r} ", f"            text = {q(lab)} "]
+    return "\n".join(out) + "\n"
 
 
 # --------------------------------------------------------------------------------------

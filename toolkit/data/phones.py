@@ -18,6 +18,20 @@ empty label, ``""``           ``SIL``      MFA leaves inter-word silence unlabel
 ============================  ===========  ==========================================
 
 Anything else that is not in the inventory is an error, never a silent substitution.
+
+:data:`POCKETSPHINX_PHONES` maps the phone set of pocketsphinx's US English acoustic model
+(the forced aligner, :mod:`toolkit.speech.align`) onto the default inventory:
+
+============================  ===========  ==========================================
+pocketsphinx phone            becomes      why
+============================  ===========  ==========================================
+the 39 ARPAbet phones         the same     CMUdict's phone set without stress, as ours
+``SIL`` (``<s>``, ``</s>``,   ``SIL`` or   silence: ``SIL`` before the first word, after
+``<sil>``)                    ``SP``       the last and at punctuation; ``SP`` between
+                                           words elsewhere (as espeak-ng's pauses)
+``+NSN+`` (``[NOISE]``)       ``SP``       noise: no phone identity, like a pause
+``+SPN+`` (``[SPEECH]``)      ``SP``       spoken noise, as ``spn`` above
+============================  ===========  ==========================================
 """
 
 from __future__ import annotations
@@ -48,6 +62,10 @@ ALIASES = {
     "spn": SHORT_PAUSE,
     "<unk>": SHORT_PAUSE,
 }
+
+#: pocketsphinx's en-us phone -> inventory label (``SIL`` is decided by position, see above).
+POCKETSPHINX_PHONES = {**{p: p for p in ARPABET}, "SIL": SILENCE, "+NSN+": SHORT_PAUSE,
+                       "+SPN+": SHORT_PAUSE}
 
 #: Viseme classes (for colouring plots and for the built-in speaker's articulation targets).
 VISEMES = {
