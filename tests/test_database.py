@@ -98,7 +98,7 @@ def test_foreign_hdf5(tmp_path):
 def test_wrong_schema_version(tmp_path, random_db):
     p = random_db.save(tmp_path / "db.h5")
     _edit(p, lambda f: f.attrs.__setitem__("schema_version", 99))
-    with pytest.raises(DatabaseError, match="schema version 99.*reads version 1"):
+    with pytest.raises(DatabaseError, match="schema version 99.*reads version 2"):
         load_database(p)
 
 

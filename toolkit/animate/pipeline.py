@@ -1,6 +1,7 @@
 """Text to talking-head video: the synthesis pipeline of SYSTEM.md section 2, end to end.
 
     text -> TTS (audio + phones with durations)            toolkit.animate.tts
+         (or recorded speech + its forced alignment)       toolkit.speech.align
          -> targets, one phone per video frame             toolkit.selection.targets
          -> feature space of the WHOLE database            toolkit.features
          -> lattice, costs and selection                   toolkit.selection
@@ -14,11 +15,15 @@ Nothing is held out: when animating new text every recorded sequence is a candid
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
+from toolkit.animate.tts import TTSResult, synthesize
 from toolkit.errors import ToolkitError
 from toolkit.selection.params import load_params
+from toolkit.speech.align import align as align_speech
+from toolkit.video import read_audio
 
 #: Frames shown in the PNG strip (spread evenly over the utterance).
 STRIP_FRAMES = 12
@@ -109,11 +114,41 @@ def write_strip(path, frames, labels, indices, db, scale: int | None = None,
     return show
 
 
+def recorded_speech(audio, text: str, inventory):
+    """Recorded speech of ``text`` and its aligned phones, as the TTS front end gives them.
+
+    Returns
+    -------
+    speech : TTSResult
+        The recording (int16) with the phones and durations of its forced alignment.
+    name : str
+        The recording's file name (``'recording'`` for samples given as an array).
+    """
+    if isinstance(audio, tuple):
+        samples, sr = audio
+        name = "recording"
+    else:
+        samples, sr = read_audio(audio)
+        name = Path(audio).name
+    al = align_speech(samples, sr, text, inventory=inventory, where=str(audio)
+                      if not isinstance(audio, tuple) else "the recording")
+    a = np.asarray(samples)
+    if a.dtype.kind == "f":
+        a = np.clip(np.round(a * 32767.0), -32768, 32767).astype(np.int16)
+    return TTSResult(audio=a, sample_rate=int(sr), phones=al.phones.phones,
+                     starts=al.phones.starts, durations=al.phones.ends - al.phones.starts,
+                     text=text), name
+
+
 def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "viterbi",
             params=None, strip=None, progress=None, voice: str = "en-us",
             rate: int | None = None, feature_params: dict | None = None,
-            selector_params: dict | None = None) -> dict:
+            selector_params: dict | None = None, audio=None) -> dict:
     """Turn ``text`` into an MP4 of the talking head saying it.
+
+    With ``audio`` the head says it with that recorded speech instead of the TTS voice: the
+    text is aligned with the recording (:func:`toolkit.speech.align.align`, pocketsphinx)
+    and the recording is muxed into the video.
 
     Parameters
     ----------
@@ -136,18 +171,21 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     voice, rate : espeak-ng voice and words per minute.
     feature_params, selector_params : dict, optional
         Keyword arguments of the plugins.
+    audio : str or Path or (ndarray, int), optional
+        Recorded speech of ``text`` (any format FFmpeg reads, or mono samples and their
+        rate); ``voice`` and ``rate`` are then unused.
 
     Returns
     -------
     dict
         ``out``, ``strip``, ``text``, ``frames``, ``fps``, ``duration`` (video seconds),
-        ``audio_duration``, ``phones`` (TTS labels), ``indices`` (selected sample per frame,
+        ``audio_duration``, ``speech`` (``'tts'`` or the recording's name), ``phones``
+        (TTS or aligned labels), ``indices`` (selected sample per frame,
         list), ``frame_phones`` (target label per frame), ``features``, ``selector``,
         ``params``, ``video_codec``, ``seconds`` (time per stage) and
         ``realtime_factor`` (video seconds per second of selection plus rendering).
     """
     from toolkit.animate.render import iter_frames
-    from toolkit.animate.tts import synthesize
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
     from toolkit.selection import synthesise
@@ -162,10 +200,15 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     seconds["load"] = time.perf_counter() - t0
 
     t = time.perf_counter()
-    speech = synthesize(text, voice=voice, rate=rate, progress=progress)
+    if audio is None:
+        speech = synthesize(text, voice=voice, rate=rate, progress=progress)
+        said, kind = speech.text, "tts"
+    else:
+        speech, kind = recorded_speech(audio, text, database.inventory)
+        said = text
     targets = targets_from_phones(speech.phones, speech.durations, database.fps,
-                                  database.inventory, source=f"tts: {speech.text[:40]!r}")
-    seconds["tts"] = time.perf_counter() - t
+                                  database.inventory, source=f"{kind}: {said[:40]!r}")
+    seconds["tts" if audio is None else "alignment"] = time.perf_counter() - t
 
     t = time.perf_counter()
     space = fit_feature_space(database, features, feature_params, exclude_os=(),
@@ -214,9 +257,9 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     work = seconds["selection"] + seconds["render_and_encode"]
     return {
         "out": str(out), "strip": str(strip) if strip is not None else None,
-        "strip_frames": shown, "text": speech.text, "frames": int(info["frames"]),
+        "strip_frames": shown, "text": said, "frames": int(info["frames"]),
         "fps": database.fps, "duration": info["duration"],
-        "audio_duration": speech.duration, "phones": list(speech.phones),
+        "audio_duration": speech.duration, "speech": kind, "phones": list(speech.phones),
         "frame_phones": targets.labels, "indices": indices.tolist(),
         "features": features, "selector": selector, "params": cost.to_dict(),
         "video_codec": info["video_codec"], "database": database.path,

@@ -1,4 +1,5 @@
-"""`toolkit animate`: text to a talking-head video (MP4 with speech), optionally a PNG strip."""
+"""`toolkit animate`: text (spoken by TTS, or recorded) to a talking-head video (MP4 with the
+speech), optionally a PNG strip."""
 
 from toolkit.commands._common import add_params_argument
 
@@ -10,8 +11,9 @@ def register(sub):
                        description="Speak a text with espeak-ng, select mouth samples for "
                        "every video frame by unit selection over the whole database, render "
                        "them into the database's background face and write an MP4 (H.264 + "
-                       "AAC). Without --db the built-in synthetic speaker is used (generated "
-                       "once and cached).")
+                       "AAC). With --audio the text is said by that recording instead "
+                       "(aligned with it by pocketsphinx: toolkit[align]). Without --db the "
+                       "built-in synthetic speaker is used (generated once and cached).")
     p.add_argument("--text", required=True, help="what to say")
     p.add_argument("--out", required=True, help="video file to write (.mp4)")
     p.add_argument("--db", default=None,
@@ -22,6 +24,9 @@ def register(sub):
     p.add_argument("--strip", default=None,
                    help="also write a PNG strip of frames labelled with frame number and "
                    "phonetic context")
+    p.add_argument("--audio", default=None,
+                   help="recorded speech of the text (WAV or any format FFmpeg reads), "
+                   "animated instead of TTS and muxed into the video")
     p.add_argument("--voice", default="en-us", help="espeak-ng voice (default en-us)")
     p.add_argument("--rate", type=int, default=None, help="speaking rate, words per minute")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -35,7 +40,7 @@ def run(args):
 
     s = animate(args.text, args.out, db=args.db, features=args.features,
                 selector=args.selector, params=args.params, strip=args.strip,
-                voice=args.voice, rate=args.rate)
+                voice=args.voice, rate=args.rate, audio=args.audio)
     if args.json:
         s = {k: v for k, v in s.items() if k not in ("indices", "frame_phones")}
         print(json.dumps(s, indent=2))
@@ -43,7 +48,8 @@ def run(args):
     kind = "built-in synthetic speaker" if s["synthetic"] else "recorded speaker"
     sec = s["seconds"]
     print(f"wrote {s['out']}: {s['frames']} frames at {s['fps']:g} fps "
-          f"({s['duration']:.2f} s, {s['video_codec']} + aac), {len(s['phones'])} phones, "
+          f"({s['duration']:.2f} s, {s['video_codec']} + aac), {len(s['phones'])} phones "
+          f"({'espeak-ng' if s['speech'] == 'tts' else 'aligned with ' + s['speech']}), "
           f"{kind} {s['database'] or ''}".rstrip())
     print(f"features {s['features']}, selector {s['selector']}; selection "
           f"{sec['selection']:.2f} s, rendering and encoding {sec['render_and_encode']:.2f} s "

@@ -1,4 +1,5 @@
-"""`toolkit ingest`: add a recorded video and its phone alignment to a mouth database."""
+"""`toolkit ingest`: add a recorded video and its phone alignment (or transcript) to a mouth
+database."""
 
 ORDER = 30
 
@@ -7,7 +8,9 @@ def register(sub):
     p = sub.add_parser(
         "ingest", help="build or extend a mouth database from a recorded video",
         description="Read a video of one speaker and its phone alignment (TextGrid, HTK .lab "
-        "or CSV), estimate the head pose in every frame, cut normalised mouth images, measure "
+        "or CSV; or a transcript, aligned with the video's sound by pocketsphinx: "
+        "toolkit[align]), estimate the head pose in every frame, cut normalised mouth images, "
+        "keep the sound, measure "
         "mouth height and width, and write them to a mouth database (atomically: on any error "
         "an existing database is left untouched). Facial points come from --landmarks (an "
         "OpenFace 2.0 FeatureExtraction CSV, or a CSV of named points: frame, left_eye_x, "
@@ -16,8 +19,16 @@ def register(sub):
         "without it, from a built-in face detector and head tracker. Frames where detection "
         "fails or confidence is low are reported and left out of the samples.")
     p.add_argument("--video", required=True, help="the recording (any format FFmpeg reads)")
-    p.add_argument("--alignment", required=True,
+    p.add_argument("--alignment", default=None,
                    help="phone alignment of the video (.TextGrid, .lab, .csv)")
+    p.add_argument("--transcript", default=None,
+                   help="what is said (UTF-8 text file); aligned with the sound when no "
+                   "--alignment is given")
+    p.add_argument("--audio", default=None,
+                   help="the speech as its own file, as long as the video (default: the "
+                   "video's sound track)")
+    p.add_argument("--no-audio", action="store_true",
+                   help="do not store the sound in the database")
     p.add_argument("--db", required=True, help="database file (.h5) to create or append to")
     p.add_argument("--landmarks", default=None,
                    help="facial points per frame: OpenFace 2.0 CSV or named-points CSV")
@@ -49,6 +60,7 @@ def run(args):
     from toolkit.ingest.pose import IOD_FRACTION
 
     s = ingest(args.video, args.alignment, args.db, landmarks=args.landmarks,
+               transcript=args.transcript, audio=args.audio, keep_audio=not args.no_audio,
                append=args.append, size=args.size, tier=args.tier,
                min_confidence=MIN_CONFIDENCE if args.min_confidence is None
                else args.min_confidence,
@@ -63,7 +75,16 @@ def run(args):
           f"{s['database_sequences']} sequences")
     print(f"points     {s['landmark_source']}; geometry from {s['geometry_source']}")
     print(f"durations  video {s['video_duration']:.3f} s, alignment "
-          f"{s['alignment_duration']:.3f} s")
+          f"{s['alignment_duration']:.3f} s"
+          + (f" (aligned here: {s['aligned_words']} words)"
+             if s["alignment_source"] == "aligned" else ""))
+    if s["audio_source"] is None:
+        print("sound      none (the video has no sound track)")
+    else:
+        src = s["audio_source"] if isinstance(s["audio_source"], str) \
+            else s["audio_source"]["name"]
+        print(f"sound      {src}, {s['audio_rate']} Hz, "
+              + ("stored" if s["audio_stored"] else "not stored (--no-audio)"))
     if s["failed_frames"]:
         few = ", ".join(str(i) for i in s["failed"][:12])
         more = ", ..." if s["failed_frames"] > 12 else ""

@@ -1,7 +1,7 @@
 """The mouth database: one HDF5 file per speaker, read and written with h5py.
 
-File layout (schema ``toolkit.mouthdb``, version 1). ``n`` samples, ``m`` background
-frames, ``s`` sequences, ``k`` segments of the phone alignments:
+File layout (schema ``toolkit.mouthdb``, version 2). ``n`` samples, ``m`` background
+frames, ``s`` sequences, ``k`` segments of the phone alignments, ``N`` audio samples:
 
 ==============================  =====================  ========================================
 path                            dtype, shape           meaning
@@ -27,9 +27,16 @@ path                            dtype, shape           meaning
                                                        (background pixels per normalised
                                                        pixel), rotation (radians, counter-
                                                        clockwise)
+``/audio/samples``  (optional)  int16 (N,)             the recordings' sound, mono, all
+                                                       sequences one after the other; sample
+                                                       0 of a sequence is at its frame 0;
+                                                       attribute ``rate`` (samples per second)
+``/audio/offsets``  (optional)  int64 (s + 1,)         sequence ``os`` is samples
+                                                       ``offsets[os]:offsets[os + 1]`` (an
+                                                       empty range: no sound kept)
 ==============================  =====================  ========================================
 
-Root attributes: ``schema`` (``"toolkit.mouthdb"``), ``schema_version`` (1), ``fps``,
+Root attributes: ``schema`` (``"toolkit.mouthdb"``), ``schema_version`` (2), ``fps``,
 ``phone_inventory`` (JSON list), ``provenance`` (JSON object: how, when, which seed and
 version made the file; ``synthetic`` is true for the built-in speaker) and ``content_hash``
 (SHA-256 of the sample arrays, informative: the loader recomputes it).
@@ -55,7 +62,7 @@ from toolkit.errors import DatabaseError
 from toolkit.files import atomic_path
 
 SCHEMA = "toolkit.mouthdb"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 REQUIRED = ("images", "os", "fn", "phone", "geometry", "sequences/name", "sequences/text")
 GEOMETRY_NAMES = ("mouth_height", "mouth_width")
 
@@ -82,6 +89,11 @@ class Database:
     background : ndarray of shape (m, H, W, 3) or None
     background_mouth : ndarray of shape (m, 4) or None
     segments : dict with arrays ``os, start, end, phone`` or None
+    audio : ndarray of shape (N,), int16, or None
+        The sound of every sequence, one after the other (see :meth:`sequence_audio`).
+    audio_offsets : ndarray of shape (n_sequences + 1,) or None
+    audio_rate : float or None
+        Samples per second of ``audio``.
     """
 
     images: np.ndarray
@@ -99,6 +111,9 @@ class Database:
     background: np.ndarray | None = None
     background_mouth: np.ndarray | None = None
     segments: dict | None = None
+    audio: np.ndarray | None = None
+    audio_offsets: np.ndarray | None = None
+    audio_rate: float | None = None
     path: str | None = None
 
     def __post_init__(self):
@@ -108,6 +123,13 @@ class Database:
         self.geometry = np.asarray(self.geometry, dtype=np.float32)
         self.inventory = tuple(self.inventory)
         self.fps = float(self.fps)
+        if self.audio is not None:
+            a = np.asarray(self.audio)
+            if a.dtype.kind == "f":
+                a = np.clip(np.round(a * 32767.0), -32768, 32767)
+            self.audio = a.astype(np.int16, copy=False)
+            self.audio_offsets = np.asarray(self.audio_offsets, dtype=np.int64)
+            self.audio_rate = float(self.audio_rate) if self.audio_rate else None
         self.validate()
 
     # --- basic facts ----------------------------------------------------------------
@@ -159,6 +181,23 @@ class Database:
             f"no sequence {name_or_index!r} in {self.path or 'the database'}; it has "
             f"{self.n_sequences} sequences ({few}, ...); `toolkit corpus info` lists them"
         )
+
+    def sequence_audio(self, os: int):
+        """The sound of sequence ``os`` as ``(samples, rate)``, or None where none is kept.
+
+        ``samples`` is float32 mono in [-1, 1]; sample 0 is at the sequence's frame 0.
+        """
+        if self.audio is None or not 0 <= os < self.n_sequences:
+            return None
+        a, b = int(self.audio_offsets[os]), int(self.audio_offsets[os + 1])
+        if b <= a:
+            return None
+        return self.audio[a:b].astype(np.float32) / 32768.0, self.audio_rate
+
+    @property
+    def has_audio(self) -> bool:
+        """Whether any sequence keeps its sound."""
+        return self.audio is not None and len(self.audio) > 0
 
     def alignment(self, os: int) -> Alignment:
         """The phone alignment of sequence ``os`` (from the stored segments, else the frames)."""
@@ -243,6 +282,20 @@ class Database:
                 f"{where}: {len(self.background)} background frames but "
                 f"{len(self.background_mouth)} background mouth poses"
             )
+        if self.audio is not None:
+            off = self.audio_offsets
+            if self.audio.ndim != 1:
+                raise DatabaseError(f"{where}: audio must be mono, shape (N,), got "
+                                    f"{self.audio.shape}")
+            if off is None or off.shape != (self.n_sequences + 1,) or off[0] != 0 \
+                    or np.any(np.diff(off) < 0) or off[-1] != len(self.audio):
+                raise DatabaseError(
+                    f"{where}: audio offsets must be {self.n_sequences + 1} non-decreasing "
+                    f"sample indices from 0 to {len(self.audio)}, one more than the "
+                    f"sequences, got {None if off is None else off.tolist()[:8]}")
+            if not (self.audio_rate and self.audio_rate > 0 and np.isfinite(self.audio_rate)):
+                raise DatabaseError(f"{where}: audio needs a positive sample rate, got "
+                                    f"{self.audio_rate}")
 
     # --- summary --------------------------------------------------------------------
     def summary(self, few: int = 50) -> dict:
@@ -260,6 +313,7 @@ class Database:
             "few_threshold": few,
             "background_frames": 0 if self.background is None else len(self.background),
             "articulation": list(self.articulation_names) if self.articulation is not None else [],
+            "audio_seconds": len(self.audio) / self.audio_rate if self.has_audio else 0.0,
             "synthetic": self.synthetic,
             "provenance": self.provenance,
         }
@@ -311,6 +365,12 @@ class Database:
                     m = b.create_dataset("mouth",
                                          data=np.asarray(self.background_mouth, np.float32))
                     m.attrs["names"] = json.dumps(["cx", "cy", "scale", "angle"])
+                if self.audio is not None:
+                    au = f.create_group("audio")
+                    au.attrs["rate"] = self.audio_rate
+                    au.create_dataset("samples", data=self.audio,
+                                      chunks=(max(1, min(1 << 16, len(self.audio))),))
+                    au.create_dataset("offsets", data=self.audio_offsets)
         self.path = str(path)
         return path
 
@@ -367,6 +427,11 @@ class Database:
         if "background" in f:
             bg = f["background/frames"][()]
             bgm = f["background/mouth"][()]
+        audio = offsets = rate = None
+        if "audio" in f:
+            audio = f["audio/samples"][()]
+            offsets = f["audio/offsets"][()]
+            rate = float(f["audio"].attrs.get("rate", 0.0))
         art, art_names = None, ()
         if "articulation" in f:
             art = f["articulation"][()]
@@ -381,7 +446,8 @@ class Database:
             sequence_names=names, sequence_texts=texts,
             provenance=json.loads(f.attrs.get("provenance", "{}")),
             articulation=art, articulation_names=art_names,
-            background=bg, background_mouth=bgm, segments=segments, path=str(path),
+            background=bg, background_mouth=bgm, segments=segments,
+            audio=audio, audio_offsets=offsets, audio_rate=rate, path=str(path),
         )
 
 

@@ -201,13 +201,15 @@ class Metric:
 def provided_inputs(db, *, features: bool = True, timing: bool = True) -> frozenset:
     """The needs that scoring a selection from ``db`` can meet.
 
-    Images and geometry are in every database, articulation where the corpus has it;
-    the harness adds the feature coordinates and the selection time. No database format
-    stores landmarks or audio, so metrics needing them are not available.
+    Images and geometry are in every database, articulation where the corpus has it, audio
+    where it keeps its recordings' sound; the harness adds the feature coordinates and the
+    selection time.
     """
     have = {"images", "geometry"}
     if db.articulation is not None:
         have.add("articulation")
+    if db.has_audio:
+        have.add("audio")
     if features:
         have.add("features")
     if timing:

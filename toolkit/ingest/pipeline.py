@@ -1,7 +1,10 @@
 """Build or extend a mouth database from a recorded video and its phone alignment.
 
 :func:`ingest` is `toolkit ingest`: it reads the video (:mod:`toolkit.video`; the frame rate
-comes from the file), checks that the alignment covers it, gets facial points per frame (an
+comes from the file) and its sound (the video's sound track, or a separate audio file of the
+same length), takes the phone alignment from a file or aligns a transcript with the sound
+itself (:mod:`toolkit.speech.align`), checks that the alignment covers the video, gets
+facial points per frame (an
 OpenFace 2.0 or named-points CSV, :mod:`toolkit.ingest.landmark_files`, or the built-in
 detector and tracker, :mod:`toolkit.ingest.tracker`), estimates the head pose and cuts
 normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth geometry, and writes
@@ -12,12 +15,18 @@ Frames whose points failed (no face, tracker lost, low confidence) are never sam
 summary counts them and the stored ``fn`` keeps the original frame numbers, so a sequence has
 gaps there. They are kept as background frames when their pose can be interpolated across a
 short gap (``max_gap`` frames).
+
+The sound is kept in the database at its own sample rate (a database has one rate: a
+recording appended at another is resampled to it), cut or padded with silence to the video's
+length, so that sample 0 is at frame 0. Keeping the source rate loses nothing a report or an
+animation could play; the aligner resamples to the 16 kHz it needs on its own.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -25,8 +34,10 @@ import numpy as np
 
 from toolkit import __version__
 from toolkit.data.alignment import read_alignment
+from toolkit.speech.align import align as align_speech
 from toolkit.data.database import Database
 from toolkit.data.phones import DEFAULT_INVENTORY
+from toolkit.files import read_text
 from toolkit.ingest.landmark_files import read_landmarks
 from toolkit.ingest.points import MIN_CONFIDENCE, FacePoints, IngestError
 from toolkit.ingest.pose import (
@@ -43,7 +54,7 @@ from toolkit.ingest.pose import (
 )
 from toolkit.ingest.tracker import FaceTracker
 from toolkit.progress import progress as bar
-from toolkit.video import iter_frames, read_video_info
+from toolkit.video import VideoError, iter_frames, read_audio, read_video_info
 
 __all__ = ["ingest", "IngestError"]
 
@@ -58,17 +69,17 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
            tier: str | None = None, progress=None, min_confidence: float = MIN_CONFIDENCE,
            smooth: float = 1.0, iod_fraction: float = IOD_FRACTION, max_gap: int = 5,
            background: bool = True, background_size: int = 256, inventory=None,
-           text: str = "") -> dict:
+           text: str = "", transcript=None, audio=None, keep_audio: bool = True) -> dict:
     """Ingest one recorded sequence into a mouth database.
 
     Parameters
     ----------
     video : str or Path
         The recording (any container and codec FFmpeg reads); its frame rate is used.
-    alignment : str or Path
+    alignment : str or Path or None
         Phone alignment of the recording (TextGrid, HTK .lab or CSV; see
         :func:`toolkit.data.alignment.read_alignment`). It must last as long as the video, within
-        one frame.
+        one frame. None: align ``transcript`` with the sound.
     db_path : str or Path
         Database to write. Without ``append`` it must not exist yet; with ``append`` it must.
     landmarks : str or Path, optional
@@ -99,7 +110,15 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     inventory : sequence of str, optional
         Phone inventory (default: the existing database's, else the toolkit default).
     text : str
-        What was said (stored as the sequence text).
+        What was said (stored as the sequence text; default: the transcript's text).
+    transcript : str or Path, optional
+        UTF-8 text file of what is said; aligned with the sound (``toolkit[align]``) when no
+        ``alignment`` is given.
+    audio : str or Path, optional
+        The sound as its own file (any format FFmpeg reads), starting with the video's first
+        frame and as long as the video (within one frame); default: the video's sound track.
+    keep_audio : bool
+        Store the sound in the database.
 
     Returns
     -------
@@ -107,24 +126,36 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         Summary: ``db``, ``sequence``, ``os``, ``fps``, ``frames``, ``samples``,
         ``failed_frames`` (count), ``failed`` (list of frame numbers), ``failure_reasons``
         (reason -> count), ``background_frames``, ``landmark_source``, ``geometry_source``,
-        ``video_duration``, ``alignment_duration``, ``pose_residual_px`` (median misfit of
-        the points to the face shape), ``database_samples``, ``database_sequences``,
-        ``warnings`` (list of str).
+        ``video_duration``, ``alignment_duration``, ``alignment_source`` (``'file'`` or
+        ``'aligned'``), ``aligned_words``, ``audio_source`` (None without sound),
+        ``audio_rate``, ``audio_seconds``, ``audio_stored``, ``pose_residual_px`` (median
+        misfit of the points to the face shape), ``database_samples``,
+        ``database_sequences``, ``warnings`` (list of str).
 
     Raises
     ------
     IngestError
-        Alignment not covering the video (more than one frame off), landmarks of another
-        length or without the needed columns, an append that does not fit the database, no
-        usable face. ``VideoError`` for an unreadable video, ``AlignmentError`` /
-        ``DatabaseError`` for a malformed alignment or database file. The database file is
-        untouched in every case.
+        Alignment not covering the video (more than one frame off), neither alignment nor
+        transcript, sound of another length, landmarks of another length or without the
+        needed columns, an append that does not fit the database, no usable face.
+        ``VideoError`` for an unreadable video or sound, ``AlignmentError`` /
+        ``DatabaseError`` for a malformed alignment or database file, ``AlignError`` for a
+        transcript that does not match the sound (or no speech), ``MissingDependencyError``
+        without pocketsphinx. The database file is untouched in every case.
     """
 
-    video, alignment, db_path = Path(video), Path(alignment), Path(db_path)
+    video, db_path = Path(video), Path(db_path)
+    alignment = Path(alignment) if alignment is not None else None
+    transcript = Path(transcript) if transcript is not None else None
     warnings = []
     if size < 8:
         raise IngestError(f"--size {size}: mouth images must be at least 8 pixels wide")
+    if alignment is None and transcript is None:
+        raise IngestError(f"{video}: give its phone alignment (--alignment talk.TextGrid) or "
+                          "what is said in it (--transcript talk.txt), to be aligned here")
+    said = _read_transcript(transcript) if transcript is not None else None
+    if said is not None and not text:
+        text = " ".join(said.split())
 
     # --- the existing database: every refusal happens before any heavy work -------------
     old = None
@@ -161,8 +192,19 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     if old is not None and abs(old.fps - fps) > 1e-3 * old.fps:
         raise IngestError(f"{video}: {fps:g} fps, but the database {db_path} is at "
                           f"{old.fps:g} fps; convert the video to {old.fps:g} fps first")
-    align = read_alignment(alignment, tier=tier, inventory=inventory)
-    _check_duration(align, alignment, video, n, fps)
+    sound, rate, sound_source = _sound(video, audio, n, fps,
+                                       needed=alignment is None)
+    aligned = None
+    if alignment is not None:
+        align = read_alignment(alignment, tier=tier, inventory=inventory)
+        _check_duration(align, alignment, video, n, fps)
+    else:
+        aligned = align_speech(sound, rate, said, inventory=inventory,
+                               where=str(audio if audio is not None else video))
+        align = aligned.phones
+        _check_duration(align, f"the alignment of {transcript}", video, n, fps)
+    if not keep_audio:
+        sound = None
 
     # --- facial points and head pose --------------------------------------------------
     fp = _facial_points(video, landmarks, n, min_confidence, progress)
@@ -218,7 +260,14 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     why = Counter(reasons[i] for i in failed)
     entry = {
         "sequence": name, "os": os_new, "video": _file_info(video),
-        "alignment": _file_info(alignment),
+        "alignment": _file_info(alignment) if alignment is not None else None,
+        "transcript": _file_info(transcript) if transcript is not None else None,
+        "aligner": None if aligned is None else {
+            **aligned.info, "mean_fit": aligned.mean_fit, "worst_fit": aligned.worst_fit,
+            "letter_to_sound": aligned.letter_to_sound},
+        "audio": None if sound_source is None else {
+            "source": sound_source, "rate": rate, "seconds": n / fps,
+            "stored": sound is not None},
         "landmarks": _file_info(landmarks) if landmarks is not None else None,
         "landmark_source": fp.source, "geometry_source": geometry_source,
         "frames": int(n), "samples": int(ok.sum()), "failed_frames": int(len(failed)),
@@ -243,9 +292,12 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
             provenance={"generator": "toolkit ingest", "toolkit_version": __version__,
                         "synthetic": False, "sources": [entry]},
             background=bg, background_mouth=bg_mouth, segments=seg,
+            **({} if sound is None else
+               {"audio": sound, "audio_offsets": [0, len(sound)], "audio_rate": rate}),
         )
     else:
-        db = _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings)
+        db = _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings,
+                     sound=None if sound is None else (sound, rate))
     db.save(db_path)
 
     summary = {
@@ -255,6 +307,11 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         "background_frames": 0 if bg is None else int(len(bg)),
         "landmark_source": fp.source, "geometry_source": geometry_source,
         "video_duration": n / fps, "alignment_duration": align.duration,
+        "alignment_source": "file" if aligned is None else "aligned",
+        "aligned_words": None if aligned is None else len(aligned.words),
+        "audio_source": sound_source, "audio_rate": rate,
+        "audio_seconds": None if sound_source is None else n / fps,
+        "audio_stored": sound is not None,
         "pose_residual_px": float(np.nanmedian(res[ok])) if ok.any() else float("nan"),
         "database_samples": len(db), "database_sequences": db.n_sequences,
         "warnings": warnings,
@@ -346,6 +403,47 @@ def _check_duration(align, alignment, video, n, fps):
         )
 
 
+def _read_transcript(path: Path) -> str:
+    said = read_text(path, "transcript file", IngestError)
+    if not said.strip():
+        raise IngestError(f"{path}: the transcript is empty; write what is said in the video")
+    return said
+
+
+def _sound(video, audio, n, fps, needed: bool):
+    """The recording's sound cut or padded to the video's length: (samples, rate, source).
+
+    ``(None, None, None)`` when the video has no sound track and none was given, unless
+    ``needed`` (to align a transcript), which is then an error.
+    """
+    if audio is not None:
+        samples, rate = read_audio(audio)
+        source = _file_info(audio)
+        have, want = len(samples) / rate, n / fps
+        if abs(have - want) > 1.0 / fps + 1e-9:
+            raise IngestError(
+                f"{audio}: the sound lasts {have:.3f} s but the video {video} lasts "
+                f"{want:.3f} s ({n} frames at {fps:g} fps); they differ by more than one "
+                "frame. Is it this video's sound, starting with its first frame?")
+    else:
+        try:
+            samples, rate = read_audio(video)
+        except VideoError as e:
+            if "no sound track" not in str(e):
+                raise
+            if needed:
+                raise IngestError(f"{video}: the video has no sound track to align the "
+                                  "transcript with; give the speech as --audio speech.wav, "
+                                  "or a phone alignment as --alignment") from None
+            return None, None, None
+        source = "video sound track"
+    m = int(round(n / fps * rate))
+    samples = samples[:m]
+    if len(samples) < m:
+        samples = np.concatenate([samples, np.zeros(m - len(samples), np.float32)])
+    return samples, int(rate), source
+
+
 def _check_decoded(video, count, n):
     if count != n:
         raise IngestError(f"{video}: decoded {count} frames, but the file announces {n}; the "
@@ -363,7 +461,7 @@ def _file_info(path) -> dict:
             "sha256": h.hexdigest()}
 
 
-def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
+def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings, sound=None):
     """The old database plus one sequence (a new Database; ``old`` is not changed)."""
     import cv2
 
@@ -412,6 +510,7 @@ def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
     if prov["synthetic"]:
         prov["contains_recorded"] = True
     return Database(
+        **_append_audio(old, sound, warnings),
         images=np.concatenate([old.images, new["images"]]),
         os=np.concatenate([old.os, new["os"]]), fn=np.concatenate([old.fn, new["fn"]]),
         phone=np.concatenate([old.phone, new["phone"]]),
@@ -421,3 +520,27 @@ def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings):
         articulation=art, articulation_names=old.articulation_names,
         background=bg_all, background_mouth=bm_all, segments=segments,
     )
+
+
+def _append_audio(old, sound, warnings) -> dict:
+    """The audio arguments of the extended database: the old sound plus the new sequence's."""
+    if sound is None and old.audio is None:
+        return {}
+    rate = old.audio_rate if old.audio is not None else sound[1]
+    audio = old.audio if old.audio is not None else np.zeros(0, np.int16)
+    offsets = (old.audio_offsets if old.audio_offsets is not None
+               else np.zeros(old.n_sequences + 1, np.int64))
+    new = np.zeros(0, np.int16)
+    if sound is not None:
+        samples, r = sound
+        if r != rate:
+            from scipy.signal import resample_poly
+
+            g = math.gcd(int(rate), int(r))
+            samples = resample_poly(samples, int(rate) // g, int(r) // g)
+            warnings.append(f"the sound was resampled from {r} Hz to the database's "
+                            f"{rate:g} Hz")
+        new = np.clip(np.round(np.asarray(samples) * 32767.0), -32768, 32767).astype(np.int16)
+    return {"audio": np.concatenate([audio, new]),
+            "audio_offsets": np.concatenate([offsets, [offsets[-1] + len(new)]]),
+            "audio_rate": rate}

@@ -477,7 +477,7 @@ def _phones(entries, tokens, inventory, where):
 
 
 def _seconds(frame: int) -> float:
-    return frame / FRAME_RATE + FRAME_OFFSET if frame > 0 else 0.0
+    return round(frame / FRAME_RATE + FRAME_OFFSET, 4) if frame > 0 else 0.0
 
 
 def _fit(score: np.ndarray):

@@ -50,11 +50,11 @@ def render_clip(db, indices, path, *, audio=None, sample_rate=None) -> dict:
 def recording_audio(db, os_: int):
     """The sound of recorded sequence ``os_`` as ``(samples, sample_rate)``, or ``(None, None)``.
 
-    A database that keeps its recordings' sound offers ``sequence_audio(os)`` returning
-    ``(samples, sample_rate)`` or None; today's databases keep none, so the clips are silent.
+    Ingested recordings keep their sound
+    (:meth:`~toolkit.data.database.Database.sequence_audio`); the built-in speaker has none,
+    so its clips are silent.
     """
-    get = getattr(db, "sequence_audio", None)
-    got = get(os_) if callable(get) else None
+    got = db.sequence_audio(os_)
     if got is None:
         return None, None
     samples, rate = got
