@@ -11,7 +11,8 @@ import pytest
 from toolkit import FEATURES_GROUP, SELECTORS_GROUP, registry
 from toolkit.cli import main
 
-HEAVY = ("torch", "umap", "numba", "h5py", "cv2", "matplotlib", "sklearn", "scipy", "av")
+HEAVY = ("torch", "umap", "numba", "h5py", "cv2", "matplotlib", "sklearn", "scipy", "av",
+         "pocketsphinx")
 
 
 def test_help_imports_no_heavy_library():

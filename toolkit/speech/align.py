@@ -114,7 +114,7 @@ def cardinal(n: int) -> str:
 def _number_words(m: re.Match) -> str:
     digits, frac, suffix = m.group(1).replace(",", ""), m.group(2), m.group(3)
     n = int(digits)
-    if len(digits) == 4 and 1100 <= n <= 1999 and not frac and not suffix:
+    if len(m.group(1)) == 4 and 1100 <= n <= 1999 and not frac and not suffix:
         # a year: 1990 is read "nineteen ninety", 1905 "nineteen oh five"
         hi, lo = divmod(n, 100)
         words = cardinal(hi) + (" hundred" if lo == 0 else
