@@ -62,6 +62,8 @@ MIN_SPEECH = 0.2
 SPEECH_RANGE_DB = 25.0
 #: A silence of the alignment holding this much speech (seconds) means words are missing.
 MAX_SPEECH_IN_SILENCE = 0.4
+#: One phone holding this much speech (seconds) means words are missing, too.
+MAX_SPEECH_IN_PHONE = 0.5
 #: A word at least this long (seconds) that is less than MIN_WORD_SPEECH speech means the
 #: transcript has words the audio lacks.
 MIN_CHECKED_WORD = 0.15
@@ -252,11 +254,12 @@ def speech_frames(pcm: np.ndarray) -> np.ndarray:
     return vad_on & (level >= loud - SPEECH_RANGE_DB)
 
 
-def _decoder(ps, beams):
+def _decoder(ps, beams, pauses: bool):
     model = os.path.join(ps.get_model_path(), "en-us")
     config = ps.Config(hmm=os.path.join(model, "en-us"),
                        dict=os.path.join(model, "cmudict-en-us.dict"), lm=None,
-                       bestpath=False, silprob=SILENCE_PROB, loglevel="FATAL", **beams)
+                       bestpath=False, silprob=SILENCE_PROB, fsgusefiller=pauses,
+                       loglevel="FATAL", **beams)
     return ps.Decoder(config)
 
 
@@ -287,9 +290,9 @@ def _pronunciations(decoder, words, where) -> dict:
     return guessed
 
 
-def _run(ps, pcm, words, beams, where):
+def _run(ps, pcm, words, beams, pauses, where):
     """The two passes with one beam setting: word entries, or None when the path is lost."""
-    d = _decoder(ps, beams)
+    d = _decoder(ps, beams, pauses)
     lts = _pronunciations(d, words, where)
     raw = pcm.tobytes()
     try:
@@ -360,27 +363,32 @@ def align(samples, sample_rate, text: str, *, inventory=DEFAULT_INVENTORY,
     if voiced < MIN_SPEECH:
         raise AlignError(f"{where}: no speech in the audio ({voiced:.2f} s voiced of "
                          f"{duration:.2f} s); is it the right file, or muted?")
-    entries = None
-    for beams in BEAMS:
-        entries, lts = _run(ps, pcm, words, beams, where)
-        if entries is not None:
-            break
-    if entries is None:
+    # Two alignments: one with optional pauses between words, one without (where pauses
+    # swallow short words, that one is better); the best-fitting one that passes the checks
+    # wins, else the first one's error is the message.
+    passed, errors, lts = [], [], {}
+    for pauses in (True, False):
+        for beams in BEAMS:
+            entries, lts = _run(ps, pcm, words, beams, pauses, where)
+            if entries is not None:
+                phones, found, score = _phones(entries, tokens, inventory, where)
+                fit = _fit(score)
+                try:
+                    _check(phones, found, speech, fit, where)
+                except AlignError as e:
+                    errors.append(e)
+                else:
+                    passed.append((fit, phones, found, beams, pauses))
+                break
+    if not passed:
+        if errors:
+            raise errors[0]
         raise AlignError(f"{where}: the transcript does not match the audio: no alignment "
                          f"of its {len(words)} words ({_few(words)}) to the "
                          f"{duration:.2f} s of speech was found; check that the text is what "
                          "is said in this recording")
-    phones, found, score = _phones(entries, tokens, inventory, where)
-    _check_speech(phones, found, speech, where)
-    mean_fit, worst_fit, worst_at = _fit(score)
-    if mean_fit < MIN_MEAN_FIT or worst_fit < MIN_LOCAL_FIT:
-        what = (f"the acoustic fit averages {mean_fit:.0f} per frame (at least "
-                f"{MIN_MEAN_FIT:.0f} expected)" if mean_fit < MIN_MEAN_FIT else
-                f"the acoustic fit at {worst_at[0]:.2f}-{worst_at[1]:.2f} s is "
-                f"{worst_fit:.0f} per frame (at least {MIN_LOCAL_FIT:.0f} expected), near "
-                f"{_near(found, worst_at)}")
-        raise AlignError(f"{where}: the transcript does not match the audio: {what}; check "
-                         "that the text is what is said, with no words missing or extra")
+    fit, phones, found, beams, pauses = max(passed, key=lambda c: c[0][0])
+    mean_fit, worst_fit, worst_at = fit
     starts = [s for s, _, _ in phones]
     ends = [e for _, e, _ in phones]
     ends[-1] = max(duration, starts[-1] + 1e-3)
@@ -396,22 +404,25 @@ def align(samples, sample_rate, text: str, *, inventory=DEFAULT_INVENTORY,
         worst_fit=worst_fit, worst_at=worst_at, letter_to_sound=lts,
         info={"aligner": "pocketsphinx", "version": version,
               "acoustic_model": "en-us (bundled)", "dictionary": "cmudict-en-us (bundled)",
-              "beam": beams["beam"]})
+              "beam": beams["beam"], "pauses": pauses})
 
 
-def _check_speech(phones, found, speech, where):
-    """Speech the alignment calls silence, or words it puts on silence: a mismatch."""
+def _check(phones, found, speech, fit, where):
+    """Speech where the alignment has a pause or one phone, words on silence, a poor
+    acoustic fit: the transcript does not match the audio."""
+    mean_fit, worst_fit, worst_at = fit
     def frames(a, b):
         return speech[int(round(a * FRAME_RATE)):int(round(b * FRAME_RATE))]
 
     for a, b, lab in phones:
-        if lab in (SILENCE, SHORT_PAUSE):
-            heard = frames(a, b).sum() / FRAME_RATE
-            if heard >= MAX_SPEECH_IN_SILENCE:
-                raise AlignError(
-                    f"{where}: the transcript does not match the audio: {heard:.2f} s of "
-                    f"speech at {a:.2f}-{b:.2f} s is not in the transcript (after "
-                    f"{_near(found, (a - 0.3, a))}); check for words missing from the text")
+        heard = frames(a, b).sum() / FRAME_RATE
+        pause = lab in (SILENCE, SHORT_PAUSE)
+        if heard >= (MAX_SPEECH_IN_SILENCE if pause else MAX_SPEECH_IN_PHONE):
+            where_ = "a pause" if pause else f"one phone ({lab})"
+            raise AlignError(
+                f"{where}: the transcript does not match the audio: {heard:.2f} s of "
+                f"speech at {a:.2f}-{b:.2f} s fall in {where_} of the alignment (near "
+                f"{_near(found, (a - 0.3, b))}); check for words missing from the text")
     for a, b, w in found:
         f = frames(a, b)
         if b - a >= MIN_CHECKED_WORD and len(f) and f.mean() < MIN_WORD_SPEECH:
@@ -419,6 +430,14 @@ def _check_speech(phones, found, speech, where):
                 f"{where}: the transcript does not match the audio: the word {w!r} falls on "
                 f"silence at {a:.2f}-{b:.2f} s; check for words in the text that are not "
                 "said")
+    if mean_fit < MIN_MEAN_FIT or worst_fit < MIN_LOCAL_FIT:
+        what = (f"the acoustic fit averages {mean_fit:.0f} per frame (at least "
+                f"{MIN_MEAN_FIT:.0f} expected)" if mean_fit < MIN_MEAN_FIT else
+                f"the acoustic fit at {worst_at[0]:.2f}-{worst_at[1]:.2f} s is "
+                f"{worst_fit:.0f} per frame (at least {MIN_LOCAL_FIT:.0f} expected), near "
+                f"{_near(found, worst_at)}")
+        raise AlignError(f"{where}: the transcript does not match the audio: {what}; check "
+                         "that the text is what is said, with no words missing or extra")
 
 
 def _few(words, k: int = 6) -> str:
