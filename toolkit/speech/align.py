@@ -61,7 +61,7 @@ MIN_SPEECH = 0.2
 #: Frames quieter than the loud end of the speech by more than this (dB) are not speech.
 SPEECH_RANGE_DB = 25.0
 #: A silence of the alignment holding this much speech (seconds) means words are missing.
-MAX_SPEECH_IN_SILENCE = 0.4
+MAX_SPEECH_IN_SILENCE = 0.25
 #: One phone holding this much speech (seconds) means words are missing, too.
 MAX_SPEECH_IN_PHONE = 0.5
 #: A word at least this long (seconds) that is less than MIN_WORD_SPEECH speech means the
@@ -363,10 +363,9 @@ def align(samples, sample_rate, text: str, *, inventory=DEFAULT_INVENTORY,
     if voiced < MIN_SPEECH:
         raise AlignError(f"{where}: no speech in the audio ({voiced:.2f} s voiced of "
                          f"{duration:.2f} s); is it the right file, or muted?")
-    # Two alignments: one with optional pauses between words, one without (where pauses
-    # swallow short words, that one is better); the best-fitting one that passes the checks
-    # wins, else the first one's error is the message.
-    passed, errors, lts = [], [], {}
+    # With optional pauses between words first; where a pause swallows a short word (slow
+    # speech) the checks fail, and an alignment without pauses is tried.
+    chosen, errors, lts = None, [], {}
     for pauses in (True, False):
         for beams in BEAMS:
             entries, lts = _run(ps, pcm, words, beams, pauses, where)
@@ -378,16 +377,18 @@ def align(samples, sample_rate, text: str, *, inventory=DEFAULT_INVENTORY,
                 except AlignError as e:
                     errors.append(e)
                 else:
-                    passed.append((fit, phones, found, beams, pauses))
+                    chosen = (fit, phones, found, beams, pauses)
                 break
-    if not passed:
+        if chosen is not None:
+            break
+    if chosen is None:
         if errors:
             raise errors[0]
         raise AlignError(f"{where}: the transcript does not match the audio: no alignment "
                          f"of its {len(words)} words ({_few(words)}) to the "
                          f"{duration:.2f} s of speech was found; check that the text is what "
                          "is said in this recording")
-    fit, phones, found, beams, pauses = max(passed, key=lambda c: c[0][0])
+    fit, phones, found, beams, pauses = chosen
     mean_fit, worst_fit, worst_at = fit
     starts = [s for s, _, _ in phones]
     ends = [e for _, e, _ in phones]
