@@ -118,10 +118,11 @@ def test_read_audio_gives_float_mono_at_the_files_rate(tmp_path):
     s, r = read_audio(_wav(tmp_path / "m.wav", a, 22050))
     assert r == 22050 and s.dtype == np.float32
     np.testing.assert_allclose(s, a / 32768, atol=1e-6)
-    st = np.stack([a, -a // 2], axis=1).reshape(-1)  # interleaved stereo
+    right = (-a.astype(np.int32) // 2).astype(np.int16)
+    st = np.stack([a, right], axis=1).reshape(-1)  # interleaved stereo
     s2, r2 = read_audio(_wav(tmp_path / "s.wav", st, 8000, channels=2))
     assert r2 == 8000 and len(s2) == len(a)
-    np.testing.assert_allclose(s2, (a - a // 2) / 2 / 32768, atol=2e-5)
+    np.testing.assert_allclose(s2, (a.astype(float) + right) / 2 / 32768, atol=2e-5)
 
 
 def test_the_sound_of_a_video_starts_with_its_first_frame(tmp_path):

@@ -185,16 +185,18 @@ def read_audio(path) -> tuple:
             vs = container.streams.video[0]
             if vs.start_time is not None:
                 video_start = float(vs.start_time * vs.time_base)
-        to_mono = av.AudioResampler(format="flt", layout="mono", rate=rate)
+        # planar float keeps every channel (one row each); FFmpeg's own downmix to mono
+        # would scale stereo by 1/sqrt(2) instead of averaging
+        planar = av.AudioResampler(format="fltp", rate=rate)
         chunks, first = [], None
         try:
             for frame in container.decode(stream):
                 if first is None and frame.pts is not None:
                     first = float(frame.pts * frame.time_base)
-                for out in to_mono.resample(frame):
-                    chunks.append(out.to_ndarray().reshape(-1))
-            for out in to_mono.resample(None):
-                chunks.append(out.to_ndarray().reshape(-1))
+                for out in planar.resample(frame):
+                    chunks.append(out.to_ndarray().reshape(-1, out.samples).mean(axis=0))
+            for out in planar.resample(None):
+                chunks.append(out.to_ndarray().reshape(-1, out.samples).mean(axis=0))
         except av.error.FFmpegError as e:
             raise VideoError(f"{path}: the sound is damaged, decoding stopped: {e}") from None
     finally:
