@@ -216,6 +216,20 @@ def test_ingest_without_sound_or_with_no_audio_stores_none(clip, tmp_path):
     assert load_database(tmp_path / "b.h5").audio is None
 
 
+def test_ingest_needs_an_alignment_or_a_transcript(clip, tmp_path):
+    with pytest.raises(IngestError, match="give its phone alignment .--alignment talk.TextGrid. "
+                       "or what is said in it .--transcript talk.txt."):
+        ingest(clip["dir"] / "talk.mp4", None, tmp_path / "db.h5")
+    (tmp_path / "empty.txt").write_text("  \n")
+    with pytest.raises(IngestError, match="empty.txt: the transcript is empty"):
+        ingest(clip["dir"] / "talk.mp4", None, tmp_path / "db.h5",
+               transcript=tmp_path / "empty.txt")
+    with pytest.raises(IngestError, match="none.txt: no such transcript file"):
+        ingest(clip["dir"] / "talk.mp4", None, tmp_path / "db.h5",
+               transcript=tmp_path / "none.txt")
+    assert not (tmp_path / "db.h5").exists()
+
+
 def test_sound_of_another_length_is_refused_and_writes_nothing(clip, tmp_path):
     from toolkit.speech.tts import write_wav
 

@@ -4,9 +4,9 @@
 comes from the file) and its sound (the video's sound track, or a separate audio file of the
 same length), takes the phone alignment from a file or aligns a transcript with the sound
 itself (:mod:`toolkit.speech.align`), checks that the alignment covers the video, gets
-facial points per frame (an
-OpenFace 2.0 or named-points CSV, :mod:`toolkit.ingest.landmark_files`, or the built-in
-detector and tracker, :mod:`toolkit.ingest.tracker`), estimates the head pose and cuts
+facial points per frame (an OpenFace 2.0 or named-points CSV,
+:mod:`toolkit.ingest.landmark_files`, or the built-in detector and tracker,
+:mod:`toolkit.ingest.tracker`), estimates the head pose and cuts
 normalised mouth images (:mod:`toolkit.ingest.pose`), measures the mouth geometry, and writes
 the :class:`~toolkit.data.database.Database` atomically. Any error leaves an existing
 database file exactly as it was.
@@ -34,7 +34,6 @@ import numpy as np
 
 from toolkit import __version__
 from toolkit.data.alignment import read_alignment
-from toolkit.speech.align import align as align_speech
 from toolkit.data.database import Database
 from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.files import read_text
@@ -54,6 +53,7 @@ from toolkit.ingest.pose import (
 )
 from toolkit.ingest.tracker import FaceTracker
 from toolkit.progress import progress as bar
+from toolkit.speech.align import align as align_speech
 from toolkit.video import VideoError, iter_frames, read_audio, read_video_info
 
 __all__ = ["ingest", "IngestError"]

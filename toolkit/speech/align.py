@@ -3,10 +3,14 @@
 pocketsphinx (5.x, with the US English acoustic model and CMU pronouncing dictionary its
 wheel bundles) aligns in two passes over the audio resampled to 16 kHz 16-bit mono, the rate
 the model was trained at: a word pass through a grammar of exactly the transcript's words (an
-optional silence between any two, every dictionary pronunciation of each), then a state pass
-inside those word boundaries that gives every phone its start and duration in 10 ms frames.
+optional pause between any two, every dictionary pronunciation of each), then a state pass
+inside those word boundaries that gives every phone its start and duration in 10 ms frames
+(a boundary is placed midway between the centres of the frames either side of it).
 Lattice best-path rescoring is off (with it the word pass may end in silence before the last
 words), and a search that loses the path is repeated once with wider beams (:data:`BEAMS`).
+Where an optional pause swallows a short word (slow speech: the word is squeezed into three
+frames a phone beside a pause full of speech) the checks below fail, and the alignment is
+done again without optional pauses; the first one that passes the checks is the result.
 
 The transcript is normalised first (:func:`transcript_words`): case, punctuation, digits read
 as words. A word the dictionary lacks gets espeak-ng's letter-to-sound pronunciation
@@ -16,15 +20,25 @@ Phones map onto the inventory by :data:`toolkit.data.phones.POCKETSPHINX_PHONES`
 ``SIL`` before the first word, after the last and where the text has punctuation, ``SP``
 between other words, as in the TTS front end.
 
-A one-line :class:`AlignError` says why audio and transcript do not go together:
+A one-line :class:`AlignError` says why audio and transcript do not go together. "Speech"
+is what pocketsphinx's voice activity detector calls speech and is no more than
+:data:`SPEECH_RANGE_DB` below its loud end (so breath and room noise do not count):
 
-* no speech: the voice activity detector finds less than :data:`MIN_SPEECH` seconds;
-* no path through the words at any beam: the transcript does not match the audio;
+* no speech: less than :data:`MIN_SPEECH` seconds of it;
+* no path through the words at any beam;
+* speech the transcript lacks: a pause of the alignment holding
+  :data:`MAX_SPEECH_IN_SILENCE` seconds of speech, or one phone holding
+  :data:`MAX_SPEECH_IN_PHONE`;
+* words the audio lacks: a word of at least :data:`MIN_CHECKED_WORD` seconds that is less
+  than :data:`MIN_WORD_SPEECH` speech;
 * a poor acoustic fit: the state pass's score per 10 ms frame (pocketsphinx's log units,
   relative to the model's best state in each frame, so 0 is a perfect fit) averaged over the
   utterance is below :data:`MIN_MEAN_FIT`, or averaged over any :data:`FIT_WINDOW` seconds is
-  below :data:`MIN_LOCAL_FIT`: words the audio does not have, or speech the transcript lacks
-  (forced into silence).
+  below :data:`MIN_LOCAL_FIT`.
+
+The thresholds were set on espeak-ng speech at 120-230 words per minute, clean and with
+noise down to 10 dB SNR, where no true transcript is refused; the benchmark
+(tests/benchmarks/test_bench_align.py) reports what it refuses of mismatched ones.
 """
 
 from __future__ import annotations
@@ -69,7 +83,7 @@ MAX_SPEECH_IN_PHONE = 0.5
 MIN_CHECKED_WORD = 0.15
 MIN_WORD_SPEECH = 0.2
 #: Lowest acceptable mean acoustic score per frame over the utterance.
-MIN_MEAN_FIT = -60.0
+MIN_MEAN_FIT = -55.0
 #: Lowest acceptable mean acoustic score per frame over any window of FIT_WINDOW seconds.
 MIN_LOCAL_FIT = -100.0
 FIT_WINDOW = 0.5
