@@ -271,32 +271,20 @@ def test_no_face_anywhere(existing, tmp_path, capsys):
              "no frame has usable facial points")
 
 
-def test_silence(existing, tmp_path, capsys):
-    sp = synthesize(SENTENCES[1])
-    sp.audio = np.zeros_like(sp.audio)
-    talking_astronaut(tmp_path / "mute.mp4", sp)
-    (tmp_path / "mute.txt").write_text(SENTENCES[1])
-    _refused(capsys, existing, ["ingest", "--video", str(tmp_path / "mute.mp4"),
-                                "--transcript", str(tmp_path / "mute.txt")],
-             "no speech in the audio")
-
-
-def test_a_transcript_of_another_sentence(existing, tmp_path, capsys):
-    sp = synthesize(SENTENCES[1])
-    talking_astronaut(tmp_path / "other.mp4", sp)
-    (tmp_path / "other.txt").write_text(SENTENCES[3])
-    _refused(capsys, existing, ["ingest", "--video", str(tmp_path / "other.mp4"),
-                                "--transcript", str(tmp_path / "other.txt")],
-             "the transcript does not match the audio")
-
-
-def test_a_video_without_sound_and_no_audio_file(existing, tmp_path, capsys):
-    sp = synthesize(SENTENCES[1])
-    talking_astronaut(tmp_path / "silent.mp4", sp, audio=False)
-    (tmp_path / "silent.txt").write_text(SENTENCES[1])
-    _refused(capsys, existing, ["ingest", "--video", str(tmp_path / "silent.mp4"),
-                                "--transcript", str(tmp_path / "silent.txt")],
-             "has no sound track")
+@pytest.mark.parametrize("spoken, written, sound, message", [
+    (1, 1, "silent", "no speech in the audio"),
+    (1, 3, "speech", "the transcript does not match the audio"),
+    (1, 1, "none", "has no sound track"),
+], ids=["silence", "another sentence", "no sound track"])
+def test_a_transcript_the_sound_does_not_bear_out(existing, tmp_path, capsys, spoken, written,
+                                                  sound, message):
+    sp = synthesize(SENTENCES[spoken])
+    if sound == "silent":
+        sp.audio = np.zeros_like(sp.audio)
+    talking_astronaut(tmp_path / "talk.mp4", sp, audio=sound != "none")
+    (tmp_path / "talk.txt").write_text(SENTENCES[written])
+    _refused(capsys, existing, ["ingest", "--video", str(tmp_path / "talk.mp4"),
+                                "--transcript", str(tmp_path / "talk.txt")], message)
 
 
 def test_pocketsphinx_missing(existing, made, capsys, monkeypatch):

@@ -41,18 +41,21 @@ class VideoError(ToolkitError):
 # ------------------------------------------------------------------------------------------
 # Reading
 # ------------------------------------------------------------------------------------------
-def _open(path):
-    """An open PyAV container with a video stream, or a :class:`VideoError`."""
+def _open(path, sound: bool = False):
+    """An open PyAV container with a video stream (with ``sound``: any container), or a
+    :class:`VideoError`."""
     import av
 
+    what = "audio or video" if sound else "video"
     if not Path(path).is_file():
-        raise VideoError(f"{path}: no such video file")
+        raise VideoError(f"{path}: no such {what} file")
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError, ValueError) as e:
-        raise VideoError(f"{path}: cannot read the video (not a video file, or a format or "
-                         f"codec FFmpeg does not know): {e}") from None
-    if not container.streams.video:
+        raise VideoError(f"{path}: cannot read the {'sound' if sound else 'video'} (not "
+                         f"{'an' if sound else 'a'} {what} file, or a format or codec FFmpeg "
+                         f"does not know): {e}") from None
+    if not sound and not container.streams.video:
         container.close()
         raise VideoError(f"{path}: the file has no video stream")
     return container
@@ -166,13 +169,7 @@ def read_audio(path) -> tuple:
     """
     import av
 
-    if not Path(path).is_file():
-        raise VideoError(f"{path}: no such audio or video file")
-    try:
-        container = av.open(str(path))
-    except (av.error.FFmpegError, OSError, ValueError) as e:
-        raise VideoError(f"{path}: cannot read the sound (not an audio or video file, or a "
-                         f"format FFmpeg does not know): {e}") from None
+    container = _open(path, sound=True)
     try:
         if not container.streams.audio:
             raise VideoError(f"{path}: the file has no sound track (no audio stream)")
