@@ -125,13 +125,10 @@ def recorded_speech(audio, text: str, inventory):
         The recording's file name (``'recording'`` for samples given as an array).
     """
     if isinstance(audio, tuple):
-        samples, sr = audio
-        name = "recording"
+        (samples, sr), name, where = audio, "recording", "the recording"
     else:
-        samples, sr = read_audio(audio)
-        name = Path(audio).name
-    al = align_speech(samples, sr, text, inventory=inventory, where=str(audio)
-                      if not isinstance(audio, tuple) else "the recording")
+        (samples, sr), name, where = read_audio(audio), Path(audio).name, str(audio)
+    al = align_speech(samples, sr, text, inventory=inventory, where=where)
     a = np.asarray(samples)
     if a.dtype.kind == "f":
         a = np.clip(np.round(a * 32767.0), -32768, 32767).astype(np.int16)

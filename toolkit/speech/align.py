@@ -48,6 +48,7 @@ import os
 import re
 import unicodedata
 from dataclasses import dataclass, field
+from importlib.metadata import version as package_version
 
 import numpy as np
 
@@ -409,15 +410,10 @@ def align(samples, sample_rate, text: str, *, inventory=DEFAULT_INVENTORY,
     ends[-1] = max(duration, starts[-1] + 1e-3)
     al = Alignment(starts, ends, [p for _, _, p in phones], source=f"{where} (aligned)")
     words_out = [(s, min(e, duration), w) for s, e, w in found]
-    version = getattr(ps, "__version__", None)
-    if version is None:
-        from importlib.metadata import version as _v
-
-        version = _v("pocketsphinx")
     return ForcedAlignment(
         phones=al, words=words_out, duration=duration, mean_fit=mean_fit,
         worst_fit=worst_fit, worst_at=worst_at, letter_to_sound=lts,
-        info={"aligner": "pocketsphinx", "version": version,
+        info={"aligner": "pocketsphinx", "version": package_version("pocketsphinx"),
               "acoustic_model": "en-us (bundled)", "dictionary": "cmudict-en-us (bundled)",
               "beam": beams["beam"], "pauses": pauses})
 
