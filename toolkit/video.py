@@ -5,6 +5,8 @@ and codec FFmpeg knows; an unreadable file is a one-line :class:`VideoError` nam
 Writing makes a video of rendered frames with their speech, in sync, atomically:
 :func:`write_mp4` (H.264 + AAC, what players and editors expect) and :func:`write_webm`
 (VP9 + Opus, what every browser plays; the reports embed it), through one encoding loop.
+:func:`read_audio` reads the sound of a video (time 0 is its first frame) or of an audio file
+(WAV, FLAC, MP3, ...) as float mono samples at the file's own rate.
 
 PyAV ships FFmpeg's libraries, so no system FFmpeg is needed. The MP4 video is H.264 (the
 ``libx264`` encoder when PyAV's FFmpeg has it, else FFmpeg's other H.264 encoders, else
@@ -41,18 +43,21 @@ class VideoError(ToolkitError):
 # ------------------------------------------------------------------------------------------
 # Reading
 # ------------------------------------------------------------------------------------------
-def _open(path):
-    """An open PyAV container with a video stream, or a :class:`VideoError`."""
+def _open(path, sound: bool = False):
+    """An open PyAV container with a video stream (with ``sound``: any container), or a
+    :class:`VideoError`."""
     import av
 
+    what = "audio or video" if sound else "video"
     if not Path(path).is_file():
-        raise VideoError(f"{path}: no such video file")
+        raise VideoError(f"{path}: no such {what} file")
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError, ValueError) as e:
-        raise VideoError(f"{path}: cannot read the video (not a video file, or a format or "
-                         f"codec FFmpeg does not know): {e}") from None
-    if not container.streams.video:
+        raise VideoError(f"{path}: cannot read the {'sound' if sound else 'video'} (not "
+                         f"{'an' if sound else 'a'} {what} file, or a format or codec FFmpeg "
+                         f"does not know): {e}") from None
+    if not sound and not container.streams.video:
         container.close()
         raise VideoError(f"{path}: the file has no video stream")
     return container
@@ -145,6 +150,62 @@ def read_mp4(path, with_frames: bool = True) -> dict:
             out["audio_start"] = first
     out["duration"] = out["n_frames"] / out["fps"]
     return out
+
+
+def read_audio(path) -> tuple:
+    """The sound of an audio or video file: float32 mono samples and their rate.
+
+    Channels are averaged. In a file with a video stream, sample 0 is at the time of the
+    first video frame: sound that starts later is preceded by silence, sound before it is
+    cut (FFmpeg's decoders already drop an encoder's priming samples).
+
+    Returns
+    -------
+    samples : ndarray of shape (n_samples,), float32 in [-1, 1]
+    sample_rate : int
+
+    Raises
+    ------
+    VideoError
+        The file is missing, unreadable, or has no audio stream.
+    """
+    import av
+
+    container = _open(path, sound=True)
+    try:
+        if not container.streams.audio:
+            raise VideoError(f"{path}: the file has no sound track (no audio stream)")
+        stream = container.streams.audio[0]
+        rate = int(stream.codec_context.sample_rate or stream.rate or 0)
+        if rate <= 0:
+            raise VideoError(f"{path}: the audio stream does not state its sample rate")
+        video_start = None
+        if container.streams.video:
+            vs = container.streams.video[0]
+            if vs.start_time is not None:
+                video_start = float(vs.start_time * vs.time_base)
+        # planar float keeps every channel (one row each); FFmpeg's own downmix to mono
+        # would scale stereo by 1/sqrt(2) instead of averaging
+        planar = av.AudioResampler(format="fltp", rate=rate)
+        chunks, first = [], None
+        try:
+            for frame in container.decode(stream):
+                if first is None and frame.pts is not None:
+                    first = float(frame.pts * frame.time_base)
+                for out in planar.resample(frame):
+                    chunks.append(out.to_ndarray().reshape(-1, out.samples).mean(axis=0))
+            for out in planar.resample(None):
+                chunks.append(out.to_ndarray().reshape(-1, out.samples).mean(axis=0))
+        except av.error.FFmpegError as e:
+            raise VideoError(f"{path}: the sound is damaged, decoding stopped: {e}") from None
+    finally:
+        container.close()
+    samples = np.concatenate(chunks).astype(np.float32) if chunks else np.zeros(0, np.float32)
+    if video_start is not None and first is not None:
+        shift = int(round((first - video_start) * rate))
+        samples = (np.concatenate([np.zeros(shift, np.float32), samples]) if shift > 0
+                   else samples[-shift:])
+    return samples, rate
 
 
 # ------------------------------------------------------------------------------------------

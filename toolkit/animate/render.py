@@ -281,14 +281,10 @@ class Tile:
 
 
 def sequence_audio(db, os_: int):
-    """The sound of recorded sequence ``os_`` as ``(samples, rate)``, or ``(None, None)``.
-
-    A database that keeps its recordings' sound answers ``sequence_audio(os)`` with
-    ``(samples float32 mono, rate)`` or None; a database without that method, or without
-    sound for this sequence, gives ``(None, None)``: the video is silent.
+    """The sound of recorded sequence ``os_`` as ``(samples, rate)``, or ``(None, None)``
+    where the database keeps none (the built-in speaker): the video is then silent.
     """
-    get = getattr(db, "sequence_audio", None)
-    got = get(os_) if callable(get) else None
+    got = db.sequence_audio(os_)
     if got is None:
         return None, None
     samples, rate = got

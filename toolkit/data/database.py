@@ -1,7 +1,7 @@
 """The mouth database: one HDF5 file per speaker, read and written with h5py.
 
 File layout (schema ``toolkit.mouthdb``, version 2). ``n`` samples, ``m`` background
-frames, ``s`` sequences, ``k`` segments of the phone alignments:
+frames, ``s`` sequences, ``k`` segments of the phone alignments, ``N`` audio samples:
 
 ==============================  =====================  ========================================
 path                            dtype, shape           meaning
@@ -34,6 +34,13 @@ path                            dtype, shape           meaning
                                                        (background pixels per normalised
                                                        pixel), rotation (radians, counter-
                                                        clockwise)
+``/audio/samples``  (optional)  int16 (N,)             the recordings' sound, mono, all
+                                                       sequences one after the other; sample
+                                                       0 of a sequence is at its frame 0;
+                                                       attribute ``rate`` (samples per second)
+``/audio/offsets``  (optional)  int64 (s + 1,)         sequence ``os`` is samples
+                                                       ``offsets[os]:offsets[os + 1]`` (an
+                                                       empty range: no sound kept)
 ==============================  =====================  ========================================
 
 Root attributes: ``schema`` (``"toolkit.mouthdb"``), ``schema_version`` (2), ``fps``,
@@ -99,6 +106,11 @@ class Database:
     segments : dict with arrays ``os, start, end, phone`` or None
     landmarks : ndarray of shape (n_samples, 20, 2), float32, or None
         Mouth landmarks (points 48-67) in pixels of the normalised image; NaN where unknown.
+    audio : ndarray of shape (N,), int16, or None
+        The sound of every sequence, one after the other (see :meth:`sequence_audio`).
+    audio_offsets : ndarray of shape (n_sequences + 1,) or None
+    audio_rate : float or None
+        Samples per second of ``audio``.
     """
 
     images: np.ndarray
@@ -117,6 +129,9 @@ class Database:
     background_mouth: np.ndarray | None = None
     segments: dict | None = None
     landmarks: np.ndarray | None = None
+    audio: np.ndarray | None = None
+    audio_offsets: np.ndarray | None = None
+    audio_rate: float | None = None
     path: str | None = None
 
     def __post_init__(self):
@@ -128,6 +143,13 @@ class Database:
         self.fps = float(self.fps)
         if self.landmarks is not None:
             self.landmarks = np.asarray(self.landmarks, dtype=np.float32)
+        if self.audio is not None:
+            a = np.asarray(self.audio)
+            if a.dtype.kind == "f":
+                a = np.clip(np.round(a * 32767.0), -32768, 32767)
+            self.audio = a.astype(np.int16, copy=False)
+            self.audio_offsets = np.asarray(self.audio_offsets, dtype=np.int64)
+            self.audio_rate = float(self.audio_rate) if self.audio_rate else None
         self.validate()
 
     #: The attributes that hold one row per sample (optional ones may be None).
@@ -193,6 +215,23 @@ class Database:
             f"no sequence {name_or_index!r} in {self.path or 'the database'}; it has "
             f"{self.n_sequences} sequences ({few}, ...); `toolkit corpus info` lists them"
         )
+
+    def sequence_audio(self, os: int):
+        """The sound of sequence ``os`` as ``(samples, rate)``, or None where none is kept.
+
+        ``samples`` is float32 mono in [-1, 1]; sample 0 is at the sequence's frame 0.
+        """
+        if self.audio is None or not 0 <= os < self.n_sequences:
+            return None
+        a, b = int(self.audio_offsets[os]), int(self.audio_offsets[os + 1])
+        if b <= a:
+            return None
+        return self.audio[a:b].astype(np.float32) / 32768.0, self.audio_rate
+
+    @property
+    def has_audio(self) -> bool:
+        """Whether any sequence keeps its sound."""
+        return self.audio is not None and len(self.audio) > 0
 
     def alignment(self, os: int) -> Alignment:
         """The phone alignment of sequence ``os`` (from the stored segments, else the frames)."""
@@ -282,6 +321,20 @@ class Database:
                 f"{where}: {len(self.background)} background frames but "
                 f"{len(self.background_mouth)} background mouth poses"
             )
+        if self.audio is not None:
+            off = self.audio_offsets
+            if self.audio.ndim != 1:
+                raise DatabaseError(f"{where}: audio must be mono, shape (N,), got "
+                                    f"{self.audio.shape}")
+            if off is None or off.shape != (self.n_sequences + 1,) or off[0] != 0 \
+                    or np.any(np.diff(off) < 0) or off[-1] != len(self.audio):
+                raise DatabaseError(
+                    f"{where}: audio offsets must be {self.n_sequences + 1} non-decreasing "
+                    f"sample indices from 0 to {len(self.audio)}, one more than the "
+                    f"sequences, got {None if off is None else off.tolist()[:8]}")
+            if not (self.audio_rate and self.audio_rate > 0 and np.isfinite(self.audio_rate)):
+                raise DatabaseError(f"{where}: audio needs a positive sample rate, got "
+                                    f"{self.audio_rate}")
 
     # --- summary --------------------------------------------------------------------
     def summary(self, few: int = 50) -> dict:
@@ -301,6 +354,7 @@ class Database:
             "articulation": list(self.articulation_names) if self.articulation is not None else [],
             "landmarks": 0 if self.landmarks is None else
             int(np.isfinite(self.landmarks).all(axis=(1, 2)).sum()),
+            "audio_seconds": len(self.audio) / self.audio_rate if self.has_audio else 0.0,
             "synthetic": self.synthetic,
             "provenance": self.provenance,
         }
@@ -356,6 +410,12 @@ class Database:
                     m = b.create_dataset("mouth",
                                          data=np.asarray(self.background_mouth, np.float32))
                     m.attrs["names"] = json.dumps(["cx", "cy", "scale", "angle"])
+                if self.audio is not None:
+                    au = f.create_group("audio")
+                    au.attrs["rate"] = self.audio_rate
+                    au.create_dataset("samples", data=self.audio,
+                                      chunks=(max(1, min(1 << 16, len(self.audio))),))
+                    au.create_dataset("offsets", data=self.audio_offsets)
         self.path = str(path)
         return path
 
@@ -417,6 +477,11 @@ class Database:
         if "background" in f:
             bg = f["background/frames"][()]
             bgm = f["background/mouth"][()]
+        audio = offsets = rate = None
+        if "audio" in f:
+            audio = f["audio/samples"][()]
+            offsets = f["audio/offsets"][()]
+            rate = float(f["audio"].attrs.get("rate", 0.0))
         art, art_names = None, ()
         if "articulation" in f:
             art = f["articulation"][()]
@@ -433,7 +498,7 @@ class Database:
             provenance=json.loads(f.attrs.get("provenance", "{}")),
             articulation=art, articulation_names=art_names,
             background=bg, background_mouth=bgm, segments=segments, landmarks=landmarks,
-            path=str(path),
+            audio=audio, audio_offsets=offsets, audio_rate=rate, path=str(path),
         )
 
 

@@ -222,7 +222,8 @@ def provided_inputs(db, *, features: bool = True, timing: bool = True) -> frozen
     """The needs that scoring a selection from ``db`` can meet.
 
     Images, geometry and phone labels are in every database, articulation and mouth
-    landmarks where the corpus has them; the harness adds the feature coordinates and the
+    landmarks where the corpus has them, audio where it keeps its recordings' sound; the
+    harness adds the feature coordinates and the
     selection time.
     """
     have = {"images", "geometry", "phones"}
@@ -230,6 +231,8 @@ def provided_inputs(db, *, features: bool = True, timing: bool = True) -> frozen
         have.add("articulation")
     if db.landmarks is not None:
         have.add("landmarks")
+    if db.has_audio:
+        have.add("audio")
     if features:
         have.add("features")
     if timing:
