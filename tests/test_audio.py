@@ -92,13 +92,14 @@ def test_inconsistent_audio_is_refused(random_db, offsets, rate, message):
                  audio_offsets=offsets, audio_rate=rate)
 
 
-def test_a_version_1_file_is_refused_with_the_fix(random_db, tmp_path):
+def test_a_version_1_file_reads_without_sound(random_db, tmp_path):
+    # version 1 had no /audio (nor /landmarks): this toolkit still reads such files
     p = random_db.save(tmp_path / "old.h5")
     with h5py.File(p, "r+") as f:
         f.attrs["schema_version"] = 1
-    with pytest.raises(DatabaseError, match="schema version 1, but this toolkit reads version 2; "
-                       "rebuild"):
-        load_database(p)
+    db = load_database(p)
+    assert not db.has_audio and db.sequence_audio(0) is None
+    assert len(db) == len(random_db)
 
 
 # --------------------------------------------------------------------------------------
