@@ -13,9 +13,9 @@ from toolkit import registry
 from toolkit.config import load_config
 from toolkit.evaluation import metrics
 from toolkit.evaluation.compare import run_compare
-from toolkit.evaluation.protocol import score_path, select_one, sequence_targets
+from toolkit.evaluation.protocol import score_path, select_one
 from toolkit.selection import costs
-from toolkit.selection.targets import targets_from_alignment
+from toolkit.selection.targets import sequence_targets, targets_from_alignment
 from toolkit.testing import random_database
 
 

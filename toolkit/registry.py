@@ -18,7 +18,13 @@ import warnings
 from dataclasses import dataclass
 from importlib import metadata
 
-from toolkit import FEATURES_GROUP, LANDMARKS_GROUP, METRIC_NEEDS, METRICS_GROUP, SELECTORS_GROUP
+from toolkit import (
+    FEATURES_GROUP,
+    LANDMARKS_GROUP,
+    METRIC_NEEDS,
+    METRICS_GROUP,
+    SELECTORS_GROUP,
+)
 from toolkit.errors import PluginError
 
 GROUPS = {"features": FEATURES_GROUP, "selectors": SELECTORS_GROUP, "metrics": METRICS_GROUP,

@@ -240,10 +240,9 @@ def animate(text: str, out, *, db=None, features: str = "lle", selector: str = "
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_selector
     from toolkit.selection import synthesise
+    from toolkit.selection.export import check_export_path, write_selection
     from toolkit.selection.targets import targets_from_phones
     from toolkit.video import write_mp4
-
-    from toolkit.selection.export import check_export_path, write_selection
 
     seconds = {}
     t0 = time.perf_counter()

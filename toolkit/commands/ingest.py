@@ -62,8 +62,8 @@ def register(sub):
 def run(args):
     import json
 
-    from toolkit.ingest.points import MIN_CONFIDENCE
     from toolkit.ingest.pipeline import ingest
+    from toolkit.ingest.points import MIN_CONFIDENCE
     from toolkit.ingest.pose import IOD_FRACTION
 
     s = ingest(args.video, args.alignment, args.db, landmarks=args.landmarks,

@@ -79,7 +79,7 @@ def run(args):
     from toolkit.selection import synthesise
     from toolkit.selection.export import check_export_path, write_selection
     from toolkit.selection.params import check_training, read_params
-    from toolkit.selection.targets import targets_from_alignment
+    from toolkit.selection.targets import sequence_targets
 
     if args.export:
         check_export_path(args.export)  # a wrong suffix fails before any work
@@ -98,9 +98,8 @@ def run(args):
     for note in notes:
         warnings.warn(note, UserWarning, stacklevel=1)
     space = fit_feature_space(db, args.features, exclude_os=() if args.allow_own else (os_,))
-    # the sequence's own alignment, one target per recorded frame (as synthesise does)
-    targets = targets_from_alignment(db.alignment(os_), db.fps, db.inventory,
-                                     n_frames=len(db.sequence_indices(os_)))
+    # the sequence's own alignment over its whole frame range, as the evaluation uses it
+    targets = sequence_targets(db, os_)
     path = synthesise(db, space.features, targets=targets, selector=sel, params=params,
                       exclude_os=() if args.allow_own else (os_,))
     held = "own frames allowed" if args.allow_own else "held out"

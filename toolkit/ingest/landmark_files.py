@@ -46,7 +46,12 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.data.landmarks import EYE_CORNERS_LEFT, EYE_CORNERS_RIGHT, N_POINTS, NOSE_TIP
+from toolkit.data.landmarks import (
+    EYE_CORNERS_LEFT,
+    EYE_CORNERS_RIGHT,
+    N_POINTS,
+    NOSE_TIP,
+)
 from toolkit.files import read_text
 from toolkit.ingest.points import IngestError, Landmarks
 

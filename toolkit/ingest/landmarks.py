@@ -37,7 +37,11 @@ from toolkit.data.landmarks import (
     OUTER_LIPS,
 )
 from toolkit.errors import MissingDependencyError, PluginError
-from toolkit.ingest.landmark_files import read_openface_csv, read_points_csv, sniff_landmark_file
+from toolkit.ingest.landmark_files import (
+    read_openface_csv,
+    read_points_csv,
+    sniff_landmark_file,
+)
 from toolkit.ingest.points import MIN_CONFIDENCE, FacePoints, IngestError, Landmarks
 from toolkit.ingest.tracker import FaceTracker
 from toolkit.registry import discover, get_plugin

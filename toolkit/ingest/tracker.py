@@ -28,7 +28,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit.data.landmarks import EYE_CORNERS_LEFT, EYE_CORNERS_RIGHT, N_POINTS, NOSE_TIP
+from toolkit.data.landmarks import (
+    EYE_CORNERS_LEFT,
+    EYE_CORNERS_RIGHT,
+    N_POINTS,
+    NOSE_TIP,
+)
 from toolkit.ingest.points import Landmarks
 from toolkit.ingest.pose import DEFAULT_MOUTH_DROP
 

@@ -18,7 +18,12 @@ from pathlib import Path
 
 from toolkit.files import write_bytes_atomic, write_text_atomic
 from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
-from toolkit.report.videos import html_section, markdown_section, render_or_note, train_videos
+from toolkit.report.videos import (
+    html_section,
+    markdown_section,
+    render_or_note,
+    train_videos,
+)
 
 
 def label(res, metric: str) -> str:

@@ -22,8 +22,8 @@ from sklearn.base import BaseEstimator
 from toolkit.errors import ConfigError, PluginError
 from toolkit.registry import get_selector
 from toolkit.selection.build import lattice_from_database
-from toolkit.selection.costs import CostParams
-from toolkit.selection.targets import targets_from_alignment
+from toolkit.selection.params import load_params
+from toolkit.selection.targets import sequence_targets, targets_from_alignment
 
 
 @dataclass
@@ -262,17 +262,13 @@ def synthesise(db, features, target_os=None, *, alignment=None, targets=None,
     given = sum(x is not None for x in (target_os, alignment, targets))
     if given != 1:
         raise ValueError("give exactly one of target_os, alignment or targets")
-    if params is None:
-        params = CostParams()
-    elif isinstance(params, dict):
-        params = CostParams.from_dict(params)
+    params = load_params(params)
     excl = {int(o) for o in (exclude_os or ())}
     os_id = None
     if target_os is not None:
         os_id = db.sequence_id(target_os)
-        alignment = db.alignment(os_id)
-        n_frames = len(db.sequence_indices(os_id))
-        targets = targets_from_alignment(alignment, db.fps, db.inventory, n_frames=n_frames)
+        # the whole frame range, also frames the recording lacks (scored only where it has them)
+        targets = sequence_targets(db, os_id)
         if not allow_own:
             excl.add(os_id)
     elif alignment is not None:

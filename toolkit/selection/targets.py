@@ -156,3 +156,29 @@ def targets_from_phones(phones, durations_s, fps: float, inventory=DEFAULT_INVEN
     ends = np.cumsum(d)
     starts = np.concatenate([[0.0], ends[:-1]])
     return targets_from_alignment(Alignment(starts, ends, labels, source), fps, inventory)
+
+
+def sequence_targets(db, os_) -> Targets:
+    """The targets of recorded sequence ``os_`` over its whole frame range, ``fn = 0 .. max``.
+
+    Target ``i`` is the phone of frame ``fn = i`` by the frame-centre rule of the
+    sequence's stored alignment, also at frames the recording lacks. A database without
+    stored alignments gives each frame its own label, and a missing frame the label of
+    the nearest recorded frame before it (after it, at the start).
+    """
+    idx = db.sequence_indices(os_)
+    fn = np.asarray(db.fn[idx], int)
+    n_frames = int(fn.max()) + 1
+    seg = db.segments
+    if seg is not None and np.any(np.asarray(seg["os"]) == os_):
+        return targets_from_alignment(db.alignment(os_), db.fps, db.inventory,
+                                      n_frames=n_frames)
+    have = np.zeros(n_frames, bool)
+    have[fn] = True
+    # nearest recorded frame at or before each frame (the first recorded one before it)
+    last = np.maximum.accumulate(np.where(have, np.arange(n_frames), -1))
+    last[last < 0] = fn.min()
+    label = np.empty(n_frames, int)
+    label[fn] = db.phone[idx]
+    name = db.sequence_names[os_] if os_ < db.n_sequences else str(os_)
+    return Targets(label[last], db.fps, db.inventory, source=f"{name} (frames)")

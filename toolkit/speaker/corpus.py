@@ -18,7 +18,12 @@ from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import ConfigError
 from toolkit.speaker import articulation as art
 from toolkit.speaker.durations import pad_to, time_sentence
-from toolkit.speaker.render import DEFAULT_SUPERSAMPLE, draw_jitter, mouth_landmarks, render_clean
+from toolkit.speaker.render import (
+    DEFAULT_SUPERSAMPLE,
+    draw_jitter,
+    mouth_landmarks,
+    render_clean,
+)
 from toolkit.speaker.text import random_text
 
 BACKGROUND_SECONDS = 10.0

@@ -53,7 +53,12 @@ from importlib.metadata import version as package_version
 import numpy as np
 
 from toolkit.data.alignment import Alignment, textgrid
-from toolkit.data.phones import DEFAULT_INVENTORY, POCKETSPHINX_PHONES, SHORT_PAUSE, SILENCE
+from toolkit.data.phones import (
+    DEFAULT_INVENTORY,
+    POCKETSPHINX_PHONES,
+    SHORT_PAUSE,
+    SILENCE,
+)
 from toolkit.errors import MissingDependencyError, ToolkitError
 from toolkit.speech.tts import pronounce
 
