@@ -94,7 +94,7 @@ def test_bad_exports_are_one_line_errors(tmp_path, selection, capsys, small_corp
                  "--export", str(tmp_path / "x.txt")]) == 2
     assert "x.txt: export a selection as .json or .tsv" in capsys.readouterr().err
     (tmp_path / "other.json").write_text(json.dumps({"schema": "toolkit.results"}))
-    with pytest.raises(ExportError, match="not a selection export"):
+    with pytest.raises(ExportError, match="not a toolkit selection export"):
         read_selection(tmp_path / "other.json")
     (tmp_path / "old.json").write_text(json.dumps({"schema": SCHEMA, "schema_version": 99}))
     with pytest.raises(ExportError, match="version 99, this toolkit reads 1"):

@@ -13,7 +13,6 @@ import sys
 import threading
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -201,7 +200,6 @@ def test_make_renders_clips_that_show_the_selection(tmp_path, compare_results, s
     want_syn = render_frames(db, sel).astype(float)
     syn = read_mp4(folder / clip[("pca/viterbi", False)]["file"])["frames"].astype(float)
     h, w = want_rec.shape[1:3]
-    err_rec = np.abs(rec["frames"][:, :h, :w] - want_rec).mean()
     broken = read_mp4(folder / clip[(RECORDED, True)]["file"])["frames"].astype(float)
     # where the recording and the synthesis differ, each clip shows its own frames
     differ = np.abs(want_rec - want_syn).max(axis=-1) > 30

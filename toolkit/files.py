@@ -10,6 +10,7 @@ a parameter file) fails with one line naming the file when it is missing or not 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import stat
 import tempfile
@@ -130,3 +131,41 @@ def read_text(path: str | os.PathLike, what: str, error: type[ToolkitError] = To
         at = bom + e.start
         raise error(f"{path}: the {what} is not UTF-8 text (byte 0x{data[at]:02x} at "
                     f"offset {at}); save it as UTF-8") from None
+
+
+def read_json_document(path: str | os.PathLike, what: str, schema: str, version: int,
+                       error: type[ToolkitError] = ToolkitError, hint: str = "") -> dict:
+    """A JSON file the toolkit wrote, with its ``schema`` and ``schema_version`` checked.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file is, for the message (e.g. ``"results file"``).
+    schema : str
+        The value its ``schema`` key must have.
+    version : int
+        The ``schema_version`` this toolkit reads.
+    error : ToolkitError subclass
+        The exception to raise.
+    hint : str
+        Appended to the message of a missing file.
+
+    Raises
+    ------
+    error
+        One line naming the file: missing, unreadable, not UTF-8 (see :func:`read_text`),
+        not JSON, another schema, or another version.
+    """
+    text = read_text(path, what, error, hint)
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not a JSON {what} ({e})") from None
+    found = doc.get("schema") if isinstance(doc, dict) else None
+    if found != schema:
+        raise error(f"{path}: not a toolkit {what} (schema {found!r}, expected {schema!r})")
+    if doc.get("schema_version") != version:
+        raise error(f"{path}: {what} schema version {doc.get('schema_version')!r}, this "
+                    f"toolkit reads {version}")
+    return doc

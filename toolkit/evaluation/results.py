@@ -22,7 +22,7 @@ import numpy as np
 from toolkit import FEATURES_GROUP, METRICS_GROUP, SELECTORS_GROUP, __version__
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.metrics import DEFAULT_ORDER
-from toolkit.files import write_text_atomic
+from toolkit.files import read_json_document, write_text_atomic
 from toolkit.registry import discover
 
 RESULTS_SCHEMA = "toolkit.results"
@@ -162,19 +162,8 @@ def results_csv(results: dict) -> str:
 
 
 def load_results(path) -> dict:
-    path = Path(path)
-    try:
-        res = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ToolkitError(f"{path}: no such results file") from None
-    except json.JSONDecodeError as e:
-        raise ToolkitError(f"{path}: not a JSON results file ({e})") from None
-    if res.get("schema") != RESULTS_SCHEMA:
-        raise ToolkitError(f"{path}: not a toolkit results file (schema {res.get('schema')!r})")
-    if res.get("schema_version") != RESULTS_VERSION:
-        raise ToolkitError(f"{path}: results schema version {res.get('schema_version')}, this "
-                           f"toolkit reads {RESULTS_VERSION}")
-    return res
+    """A results file, with its schema checked (one line naming the file otherwise)."""
+    return read_json_document(path, "results file", RESULTS_SCHEMA, RESULTS_VERSION)
 
 
 def path_indices(db, runs, where: str = "results") -> np.ndarray:

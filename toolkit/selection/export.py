@@ -28,7 +28,7 @@ import numpy as np
 
 from toolkit.data.phones import viseme_of
 from toolkit.errors import ToolkitError
-from toolkit.files import write_text_atomic
+from toolkit.files import read_json_document, read_text, write_text_atomic
 
 SCHEMA = "toolkit.selection"
 SCHEMA_VERSION = 1
@@ -140,21 +140,9 @@ def read_selection(file) -> dict:
         a TSV whose header is not :data:`COLUMNS`.
     """
     suffix = check_export_path(file)
-    try:
-        text = Path(file).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ExportError(f"{file}: no such selection export") from None
     if suffix == ".json":
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise ExportError(f"{file}: not a JSON selection export ({e})") from None
-        if doc.get("schema") != SCHEMA:
-            raise ExportError(f"{file}: not a selection export (schema {doc.get('schema')!r})")
-        if doc.get("schema_version") != SCHEMA_VERSION:
-            raise ExportError(f"{file}: selection export version {doc.get('schema_version')}, "
-                              f"this toolkit reads {SCHEMA_VERSION}")
-        return doc
+        return read_json_document(file, "selection export", SCHEMA, SCHEMA_VERSION, ExportError)
+    text = read_text(file, "selection export", ExportError)
     lines = list(csv.reader(io.StringIO(text), delimiter="\t"))
     if not lines or lines[0] != list(COLUMNS):
         raise ExportError(f"{file}: the header must be the columns {', '.join(COLUMNS)}")

@@ -17,7 +17,7 @@ from toolkit import __version__
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.protocol import open_database
 from toolkit.evaluation.results import load_results
-from toolkit.files import write_text_atomic
+from toolkit.files import read_json_document, write_text_atomic
 from toolkit.survey.clips import (
     path_indices,
     recorded_indices,
@@ -35,17 +35,8 @@ MANIFEST = "survey.json"
 def load_manifest(folder) -> dict:
     """The manifest of a survey folder, with its schema checked."""
     path = Path(folder) / MANIFEST
-    try:
-        m = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ToolkitError(f"{path}: no survey here; make one with `toolkit survey make`") from None
-    except json.JSONDecodeError as e:
-        raise ToolkitError(f"{path}: not a JSON survey manifest ({e})") from None
-    if m.get("schema") != MANIFEST_SCHEMA:
-        raise ToolkitError(f"{path}: not a toolkit survey manifest (schema {m.get('schema')!r})")
-    if m.get("schema_version") != MANIFEST_VERSION:
-        raise ToolkitError(f"{path}: survey schema version {m.get('schema_version')}, this "
-                           f"toolkit reads {MANIFEST_VERSION}")
+    m = read_json_document(path, "survey manifest", MANIFEST_SCHEMA, MANIFEST_VERSION,
+                           hint="make one with `toolkit survey make`")
     for key in ("design", "questions", "clips", "stimuli", "raters"):
         if key not in m:
             raise ToolkitError(f"{path}: the manifest has no {key!r}")

@@ -3,6 +3,7 @@ every failure reported at once, and finding which heavy libraries a module impor
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -46,6 +47,21 @@ class CheckResult(NamedTuple):
     name: str
     status: str
     message: str = ""
+
+
+def instance(plugin_or_class):
+    """The plugin itself, or a default instance of a plugin class."""
+    return plugin_or_class() if isinstance(plugin_or_class, type) else plugin_or_class
+
+
+def bind_checks(checks, plugin, entry_point_check, entry_point_name=None):
+    """Yield each of ``checks`` bound to ``plugin`` as a ``functools.partial``; the
+    entry-point check also gets ``entry_point_name``."""
+    for check in checks:
+        if check is entry_point_check:
+            yield functools.partial(check, plugin, entry_point_name=entry_point_name)
+        else:
+            yield functools.partial(check, plugin)
 
 
 def check_name(check) -> str:

@@ -20,7 +20,6 @@ minutes.
 
 from __future__ import annotations
 
-import functools
 import inspect
 import pickle
 import tempfile
@@ -34,10 +33,7 @@ from sklearn.exceptions import NotFittedError
 from toolkit import FEATURES_GROUP
 from toolkit.features import consecutive_pairs, fit_and_transform, fit_feature_space
 from toolkit.registry import discover
-from toolkit.testing._common import (
-    heavy_imports_of,
-    run_checks,
-)
+from toolkit.testing._common import bind_checks, heavy_imports_of, instance, run_checks
 from toolkit.testing.fixtures import random_database
 
 #: Libraries a plugin module must not import at module level (``toolkit plugins`` and
@@ -356,9 +352,6 @@ CHECKS = (
 )
 
 
-def _instance(extractor_or_class):
-    return extractor_or_class() if isinstance(extractor_or_class, type) else extractor_or_class
-
 
 def feature_checks(extractor, entry_point_name=None):
     """Yield every check bound to ``extractor``, as ``functools.partial`` objects.
@@ -377,12 +370,7 @@ def feature_checks(extractor, entry_point_name=None):
         Call with no arguments; ``check.func.__name__`` is the check's name. A check that
         does not apply raises ``unittest.SkipTest``.
     """
-    extractor = _instance(extractor)
-    for check in CHECKS:
-        if check is check_entry_point_name:
-            yield functools.partial(check, extractor, entry_point_name=entry_point_name)
-        else:
-            yield functools.partial(check, extractor)
+    yield from bind_checks(CHECKS, instance(extractor), check_entry_point_name, entry_point_name)
 
 
 def check_feature_extractor(extractor_or_class, entry_point_name=None, *,
@@ -415,6 +403,6 @@ def check_feature_extractor(extractor_or_class, entry_point_name=None, *,
         Listing every unexpected failure, with its message.
     """
     results = run_checks(feature_checks(extractor_or_class, entry_point_name),
-                         type(_instance(extractor_or_class)).__name__, expected_failed_checks,
+                         type(instance(extractor_or_class)).__name__, expected_failed_checks,
                          on_skip=on_skip)
     return [r.name for r in results if r.status == "passed"]

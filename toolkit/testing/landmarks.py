@@ -18,7 +18,6 @@ NaN on the faceless ones, which the file marks as failed), and made with ``path=
 from __future__ import annotations
 
 import copy
-import functools
 import sys
 import unittest
 import warnings
@@ -30,7 +29,7 @@ from toolkit.data.landmarks import EYE_CORNERS_LEFT, EYE_CORNERS_RIGHT, N_POINTS
 from toolkit.errors import PluginError
 from toolkit.ingest.landmarks import Landmarks
 from toolkit.registry import discover, validate_landmark_source
-from toolkit.testing._common import heavy_imports_of, run_checks
+from toolkit.testing._common import bind_checks, heavy_imports_of, instance, run_checks
 
 #: Frames of the check video and their size (width, height).
 N_FRAMES = 12
@@ -111,9 +110,6 @@ def check_video_points(n: int = N_FRAMES) -> np.ndarray:
             pts[i] = np.c_[ASTRONAUT_68, np.ones(N_POINTS)] @ m.T
     return pts
 
-
-def _instance(source_or_class):
-    return source_or_class() if isinstance(source_or_class, type) else source_or_class
 
 
 def _locate(source, frames=None):
@@ -315,12 +311,7 @@ def landmark_source_checks(source, entry_point_name=None):
     functools.partial
         Call with no arguments; ``check.func.__name__`` is the check's name.
     """
-    source = _instance(source)
-    for check in CHECKS:
-        if check is check_landmark_source_entry_point_name:
-            yield functools.partial(check, source, entry_point_name=entry_point_name)
-        else:
-            yield functools.partial(check, source)
+    yield from bind_checks(CHECKS, instance(source), check_landmark_source_entry_point_name, entry_point_name)
 
 
 def check_landmark_source(source_or_class, entry_point_name=None, *,
@@ -345,5 +336,5 @@ def check_landmark_source(source_or_class, entry_point_name=None, *,
         Listing every unexpected failure, with its message.
     """
     results = run_checks(landmark_source_checks(source_or_class, entry_point_name),
-                         type(_instance(source_or_class)).__name__, expected_failed_checks)
+                         type(instance(source_or_class)).__name__, expected_failed_checks)
     return [r.name for r in results if r.status == "passed"]

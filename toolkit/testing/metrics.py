@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import unittest
 import warnings
 
@@ -29,7 +28,7 @@ from toolkit import METRICS_GROUP
 from toolkit.errors import PluginError
 from toolkit.evaluation.metrics import NEED_FIELDS, NEEDS, SequencePair
 from toolkit.registry import discover, validate_metric
-from toolkit.testing._common import heavy_imports_of, run_checks
+from toolkit.testing._common import bind_checks, heavy_imports_of, instance, run_checks
 from toolkit.testing.fixtures import random_database
 
 #: Mouth landmarks per frame in the check pairs (the 20 mouth points of the 68-point scheme).
@@ -112,9 +111,6 @@ def make_check_pairs(seed: int = 0) -> tuple[SequencePair, SequencePair]:
 def _copy(metric):
     return copy.deepcopy(metric)
 
-
-def _instance(metric_or_class):
-    return metric_or_class() if isinstance(metric_or_class, type) else metric_or_class
 
 
 def _score(metric, pair):
@@ -287,12 +283,7 @@ def metric_checks(metric, entry_point_name=None):
     functools.partial
         Call with no arguments; ``check.func.__name__`` is the check's name.
     """
-    metric = _instance(metric)
-    for check in CHECKS:
-        if check is check_metric_entry_point_name:
-            yield functools.partial(check, metric, entry_point_name=entry_point_name)
-        else:
-            yield functools.partial(check, metric)
+    yield from bind_checks(CHECKS, instance(metric), check_metric_entry_point_name, entry_point_name)
 
 
 def check_metric(metric_or_class, entry_point_name=None, *,
@@ -317,5 +308,5 @@ def check_metric(metric_or_class, entry_point_name=None, *,
         Listing every unexpected failure, with its message.
     """
     results = run_checks(metric_checks(metric_or_class, entry_point_name),
-                         type(_instance(metric_or_class)).__name__, expected_failed_checks)
+                         type(instance(metric_or_class)).__name__, expected_failed_checks)
     return [r.name for r in results if r.status == "passed"]
