@@ -8,9 +8,9 @@ feathered elliptical alpha mask (SYSTEM.md section 2, step 5). The mask is 1 ove
 and falls smoothly to 0 before the edge of the mouth image, so the rectangle of the sample
 never shows; its size comes from the database's largest mouths (:func:`database_mask`), so
 that it leaves out the nostrils, which would ghost with the samples' residual pose jitter.
-Before blending, the mouth's colour is shifted so that its mean under the mask's border ring matches the
-background's there, which hides the illumination difference between the recording a sample
-came from and the background.
+Before blending, the mouth's colour is shifted so that its mean under the mask's border ring
+matches the background's there, which hides the illumination difference between the
+recording a sample came from and the background.
 
 An utterance longer than the background sequence ping-pongs over it (frames ``0 .. m-1``, then
 ``m-2 .. 1``, then again), so head motion never jumps the way a plain loop would.

@@ -244,6 +244,7 @@ def render_train_report(res: dict, out_dir, db=None, *, embed: bool = True,
     for name, (png, cap) in figs.items():
         body.append(f'<figure><img alt="{name}" src="data:image/png;base64,'
                     f'{base64.b64encode(png).decode()}"><figcaption>{e(cap)}</figcaption></figure>')
-    body.append(f"<h2>Reproduction</h2><pre>{e(json.dumps({'config': res['config'], 'environment': res['environment']}, indent=1))}</pre>")
+    repro = json.dumps({"config": res["config"], "environment": res["environment"]}, indent=1)
+    body.append(f"<h2>Reproduction</h2><pre>{e(repro)}</pre>")
     write_text_atomic(out / "report.html", html_page("toolkit training", body))
     return {"html": out / "report.html", "md": out / "report.md", "videos": vids}

@@ -16,7 +16,7 @@ from toolkit.speaker.articulation import (
 )
 from toolkit.speaker.background import render_background
 from toolkit.speaker.corpus import make_corpus
-from toolkit.speaker.render import mouth_shape, pose_matrix, render_mouth
+from toolkit.speaker.render import mouth_shape, render_mouth
 
-__all__ = ["make_corpus", "render_mouth", "render_background", "pose_matrix", "mouth_shape",
+__all__ = ["make_corpus", "render_mouth", "render_background", "mouth_shape",
            "trajectory", "phone_targets", "ARTICULATION_NAMES", "NEUTRAL"]

@@ -311,7 +311,8 @@ def landmark_source_checks(source, entry_point_name=None):
     functools.partial
         Call with no arguments; ``check.func.__name__`` is the check's name.
     """
-    yield from bind_checks(CHECKS, instance(source), check_landmark_source_entry_point_name, entry_point_name)
+    yield from bind_checks(CHECKS, instance(source), check_landmark_source_entry_point_name,
+                           entry_point_name)
 
 
 def check_landmark_source(source_or_class, entry_point_name=None, *,

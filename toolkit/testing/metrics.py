@@ -283,7 +283,8 @@ def metric_checks(metric, entry_point_name=None):
     functools.partial
         Call with no arguments; ``check.func.__name__`` is the check's name.
     """
-    yield from bind_checks(CHECKS, instance(metric), check_metric_entry_point_name, entry_point_name)
+    yield from bind_checks(CHECKS, instance(metric), check_metric_entry_point_name,
+                           entry_point_name)
 
 
 def check_metric(metric_or_class, entry_point_name=None, *,
