@@ -7,7 +7,8 @@
 Modules: ``targets``, ``costs`` (the definitions), ``build`` (candidates and target costs),
 ``lattice`` (the query API a selector reads), ``minplus`` (the pruned min-plus step),
 ``neighbours`` (the same-sequence fix-up), ``selector`` (the contract, ``run_selector``,
-``synthesise``). Plugin authors subclass ``toolkit.selection.Selector`` and read only the
+``synthesise``), ``streaming`` (targets as they arrive: ``StreamLattice``,
+``open_stream``). Plugin authors subclass ``toolkit.selection.Selector`` and read only the
 lattice's public methods (plugins/README.md has the table).
 """
 
@@ -15,8 +16,10 @@ from toolkit.selection.build import build_lattice, lattice_from_database
 from toolkit.selection.costs import CostParams
 from toolkit.selection.lattice import Lattice
 from toolkit.selection.selector import (
+           DecidedFrame,
            Path,
            Selector,
+           StreamingSelector,
            make_selector,
            path_cost,
            run_selector,
@@ -28,6 +31,6 @@ from toolkit.selection.targets import (
            targets_from_phones,
 )
 
-__all__ = ["CostParams", "Lattice", "Path", "Selector", "Targets", "build_lattice",
-           "lattice_from_database", "make_selector", "path_cost", "run_selector",
-           "synthesise", "targets_from_alignment", "targets_from_phones"]
+__all__ = ["CostParams", "DecidedFrame", "Lattice", "Path", "Selector", "StreamingSelector",
+           "Targets", "build_lattice", "lattice_from_database", "make_selector", "path_cost",
+           "run_selector", "synthesise", "targets_from_alignment", "targets_from_phones"]

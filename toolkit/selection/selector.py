@@ -168,6 +168,95 @@ class Selector(BaseEstimator):
         return Path.from_positions(lattice, self.search(lattice), selector=self.name)
 
 
+@dataclass(frozen=True)
+class DecidedFrame:
+    """One frame a streaming selector has decided, and how.
+
+    Attributes
+    ----------
+    step : int
+        Target frame number (0, 1, ... in the order they are emitted: never twice, never
+        out of order).
+    position : int
+        Candidate position at that step (``lattice.candidates(step)[position] == index``).
+    index : int
+        Selected sample.
+    reason : str
+        ``"converged"``: every surviving path shares this frame, so it is final;
+        ``"end"``: decided by the best path once the input ended; ``"lag"``: forced by the
+        best current path when the frame was ``lag`` frames behind the newest target.
+    exact : bool
+        ``reason != "lag"``: the frame is final among the surviving paths.
+    offline : bool
+        The frame is provably the offline (whole-utterance) Viterbi frame: exact, and no
+        frame before it was forced (a forced frame restricts the search to paths through it).
+    latency : int
+        Target frames known beyond this one when it was emitted (``newest - step``).
+    """
+
+    step: int
+    position: int
+    index: int
+    reason: str
+    exact: bool
+    offline: bool
+    latency: int
+
+
+class StreamingSelector(Selector):
+    """Base class of selectors that can also run as a stream (issue 17).
+
+    Besides ``select(lattice)`` (a whole utterance), a streaming selector takes targets as
+    they arrive: it is given a lattice that grows (a
+    :class:`toolkit.selection.streaming.StreamLattice`: ``n_known`` steps whose candidates
+    and target costs are known so far, ``ended`` once the input is complete; the query API
+    of :class:`~toolkit.selection.Lattice` for those steps), and emits :class:`DecidedFrame`
+    objects in step order, each exactly once.
+
+    Subclasses implement :meth:`reset` (forget any stream), :meth:`advance` (consume the
+    steps the lattice has made known since the last call and return the frames decided by
+    them) and may keep the default :meth:`select`, which streams a whole lattice through
+    :meth:`advance` and prices the path like any selector. ``lag`` (None: unbounded) is the
+    hyperparameter every streaming selector takes: no frame is emitted later than ``lag``
+    target frames after it became known. The class attribute ``exact`` states whether the
+    selector is exact *when ``lag`` is None*; the conformance checks hold it to that.
+    """
+
+    lag = None
+
+    def reset(self) -> None:
+        """Forget the current stream (called before each new one)."""
+        raise NotImplementedError(f"{type(self).__qualname__} must implement reset()")
+
+    def advance(self, lattice) -> list:
+        """Consume newly known steps of ``lattice``; return the frames they decide.
+
+        Once ``lattice.ended`` and every step is consumed, the remaining frames are
+        returned too (the stream is then complete).
+        """
+        raise NotImplementedError(f"{type(self).__qualname__} must implement advance()")
+
+    def held_steps(self) -> int:
+        """Steps of state held now (back-pointers, accumulated costs): the memory bound."""
+        return 0
+
+    def select(self, lattice) -> Path:
+        """The whole lattice streamed through :meth:`advance`, priced by the lattice; the
+        path's ``info`` has ``reasons`` (per frame) and ``forced`` (how many frames the lag
+        forced)."""
+        self.reset()
+        frames = list(self.advance(lattice))
+        self.reset()
+        steps = [d.step for d in frames]
+        if steps != list(range(lattice.n_steps)):
+            raise PluginError(f"streaming selector {self.name!r} emitted steps "
+                              f"{steps[:10]}... for a lattice of {lattice.n_steps} steps")
+        pos = np.array([d.position for d in frames], dtype=np.int64)
+        reasons = [d.reason for d in frames]
+        return Path.from_positions(lattice, pos, selector=self.name, reasons=reasons,
+                                   forced=sum(r == "lag" for r in reasons))
+
+
 def run_selector(selector, lattice) -> Path:
     """Run ``selector`` on ``lattice`` under the conditions every comparison shares.
 
