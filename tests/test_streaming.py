@@ -151,3 +151,59 @@ def test_bad_input_is_refused_with_the_fix(speaker):
             open_stream(base, lag=bad)
     with pytest.raises(ConfigError, match="cannot stream"):
         open_stream(base, selector="viterbi")
+
+
+# --- toolkit.testing checks for streaming selectors ------------------------------------
+from toolkit.testing import parametrize_with_checks  # noqa: E402
+from toolkit_plugins.viterbi_stream import StreamingViterbiSelector  # noqa: E402
+
+
+@parametrize_with_checks([StreamingViterbiSelector(), StreamingViterbiSelector(lag=4)])
+def test_streaming_selector_conformance(obj, check):
+    check()
+
+
+class _Twice(StreamingViterbiSelector):
+    """Emits its first frame twice."""
+
+    def advance(self, lattice):
+        out = super().advance(lattice)
+        return out[:1] + out if out and out[0].step == 0 else out
+
+
+class _Late(StreamingViterbiSelector):
+    """Ignores its lag: decides only by convergence."""
+
+    def advance(self, lattice):
+        lag, self.lag = self.lag, None
+        try:
+            return super().advance(lattice)
+        finally:
+            self.lag = lag
+
+
+class _Hoarder(StreamingViterbiSelector):
+    """Keeps every back-pointer it ever made."""
+
+    def _emit(self, lattice, chain, reason):
+        keep = dict(self._back)
+        out = super()._emit(lattice, chain, reason)
+        self._hoard = {**getattr(self, "_hoard", {}), **keep}
+        return out
+
+    def held_steps(self):
+        return super().held_steps() + len(getattr(self, "_hoard", {}))
+
+
+@pytest.mark.parametrize("cls,check,message", [
+    (_Twice, "check_streaming_order_and_lag", "once each, in order"),
+    (_Late, "check_streaming_order_and_lag", "frames late"),
+    (_Hoarder, "check_streaming_bounded_memory", "held"),
+])
+def test_streaming_checks_catch_broken_selectors(cls, check, message):
+    from toolkit.testing.streaming import streaming_selector_checks
+
+    chk = {c.func.__name__: c for c in
+           streaming_selector_checks(cls(), with_selector_checks=False)}[check]
+    with pytest.raises(AssertionError, match=message):
+        chk()

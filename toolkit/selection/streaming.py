@@ -225,6 +225,7 @@ class StreamingDatabase:
         for s in self.by_phone:
             s.flags.writeable = False
         self._has = np.array([len(c) > 0 for c in self.by_phone])
+        self._fallback: dict = {}
         self.silence = _costs.silence_index(self.inventory)
         self.sctx = _costs.sample_context(os, fn, phone, params.n, self.silence)
         self.v = params.context_weights()
@@ -241,7 +242,7 @@ class StreamingDatabase:
         deltas, self._g_col, f_col = _costs.offset_costs(params)
         self._f_col = np.asarray(f_col, dtype=self.dtype)
         self._nbr = neighbour_table(os, fn, deltas)
-        self._fallback: dict = {}
+        self._pairs: OrderedDict = OrderedDict()  # (set, set) -> StepNeighbours, LRU
 
     @classmethod
     def from_database(cls, db, features, params=None, *, exclude_os=(), **kw):
@@ -436,13 +437,17 @@ class StreamLattice:
         if not np.isfinite(acc).all():
             raise ValueError("acc must be finite")
         key = (self._sets[i - 1], self._sets[i])
-        nb = self._pairs.get(key)
+        n_ph = len(self.base.by_phone)
+        # tables of two phones' candidate sets are shared by every stream of the database;
+        # those of per-step sets (max_candidates) only within this stream
+        cache = self.base._pairs if key[0] < n_ph and key[1] < n_ph else self._pairs
+        nb = cache.get(key)
         if nb is None:
-            nb = self._pairs[key] = self.base.pair_neighbours(A, B)
-            if len(self._pairs) > PAIR_CACHE:
-                self._pairs.popitem(last=False)
+            nb = cache[key] = self.base.pair_neighbours(A, B)
+            if len(cache) > PAIR_CACHE:
+                cache.popitem(last=False)
         else:
-            self._pairs.move_to_end(key)
+            cache.move_to_end(key)
         rows = A if prev_pos is None else A[prev_pos]
         wp = self.params.alpha_c * self.params.w_jump
         return minplus.best_transitions(self.base.vectors, rows, B, acc, wp, nb, len(A),

@@ -1,6 +1,7 @@
 """Conformance checks for plugin authors, modelled on scikit-learn's ``check_estimator``.
 
-``check_feature_extractor``, ``check_selector``, ``check_metric`` and
+``check_feature_extractor``, ``check_selector`` (``check_streaming_selector`` for streaming
+selectors: the selector checks and the streaming ones), ``check_metric`` and
 ``check_landmark_source`` run every guarantee a plugin must keep; ``parametrize_with_checks``
 turns them into one pytest test per check, whose id is the check's name, so a failing
 guarantee can be rerun alone. A third-party package runs exactly the checks the built-in
@@ -23,6 +24,8 @@ _LAZY = {
     "landmark_source_checks": "toolkit.testing.landmarks",
     "check_video": "toolkit.testing.landmarks",
     "check_video_points": "toolkit.testing.landmarks",
+    "check_streaming_selector": "toolkit.testing.streaming",
+    "streaming_selector_checks": "toolkit.testing.streaming",
     "parametrize_with_checks": "toolkit.testing._parametrize",
     "CheckResult": "toolkit.testing._common",
     "check_name": "toolkit.testing._common",

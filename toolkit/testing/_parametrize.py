@@ -1,7 +1,9 @@
 """``parametrize_with_checks``: one pytest test per conformance check, for any plugin kind.
 
 Feature extractors get :func:`toolkit.testing.features.feature_checks`; selectors (anything
-with a ``select`` method) get :func:`toolkit.testing.selectors.selector_checks`; metrics
+with a ``select`` method) get :func:`toolkit.testing.selectors.selector_checks` (streaming
+selectors, with ``advance`` too, also
+:func:`toolkit.testing.streaming.streaming_selector_checks`); metrics
 (a ``score`` method and ``needs``) get :func:`toolkit.testing.metrics.metric_checks`;
 landmark sources (a ``locate`` method) get
 :func:`toolkit.testing.landmarks.landmark_source_checks`. The test
@@ -21,6 +23,10 @@ def _label(obj) -> str:
 
 
 def _checks_for(obj):
+    if callable(getattr(obj, "select", None)) and callable(getattr(obj, "advance", None)):
+        from toolkit.testing.streaming import streaming_selector_checks
+
+        return list(streaming_selector_checks(obj))
     if callable(getattr(obj, "select", None)):
         # imported here: the selector checks are another module's job, and plugin authors
         # who only write feature extractors need not import them
