@@ -397,3 +397,189 @@ FORMATS = {
     "webm": {"container": "webm", "video": lambda: "libvpx-vp9", "options": _vp9_options,
              "audio": "libopus", "audio_format": "flt", "audio_frame": 960},
 }
+
+
+# ------------------------------------------------------------------------------------------
+# Live writing: a fragmented MP4 a player can show while it is being written
+# ------------------------------------------------------------------------------------------
+#: MP4 muxer flags of a live file: an empty ``moov`` first, then self-contained fragments
+#: (``moof`` + ``mdat``), each starting at a keyframe.
+FRAGMENT_FLAGS = "frag_keyframe+empty_moov+default_base_moof"
+
+
+class FragmentedMP4Writer:
+    """Write video frames and their speech as a fragmented MP4, as they are produced.
+
+    The file (H.264 + AAC like :func:`write_mp4`) starts with an empty ``moov`` and then one
+    fragment per keyframe interval (``movflags`` :data:`FRAGMENT_FLAGS`), flushed to disk as
+    it is complete, so a player (or :func:`read_mp4` on a copy) can show everything written
+    so far while the rest is still coming. The encoder runs without lookahead
+    (``tune=zerolatency``): a frame is in the file one keyframe interval after it is given.
+
+    Unlike every other writer this one is *not* atomic: a live file must be visible while
+    it grows. It is written in place; if writing fails the partial file is removed.
+
+    Parameters
+    ----------
+    path : str or Path
+    fps : float
+    sample_rate : int, optional
+        Rate of the speech given to :meth:`add_audio` (None: no sound track).
+    keyframe_seconds : float
+        Keyframe (and fragment) interval.
+    crf : int
+        x264 constant rate factor.
+
+    Use as a context manager, or call :meth:`close`; ``info`` is :func:`write_mp4`'s dict.
+    """
+
+    def __init__(self, path, fps, sample_rate=None, *, keyframe_seconds: float = 0.2,
+                 crf: int = 18):
+        import av
+
+        self.path = Path(path)
+        self.rate = _fps_fraction(fps)
+        self.sample_rate = int(sample_rate) if sample_rate else None
+        self.codec = video_codec()
+        self.n = 0
+        self._gop = max(1, int(round(float(fps) * keyframe_seconds)))
+        self._crf = crf
+        self._audio_pts = 0
+        self._audio_in = 0
+        self._pending_audio = []
+        self._closed = False
+        if self.path.parent and not self.path.parent.is_dir():
+            raise VideoError(f"{path}: the folder {self.path.parent} does not exist")
+        try:
+            self._container = av.open(str(self.path), mode="w", format="mp4",
+                                      options={"movflags": FRAGMENT_FLAGS,
+                                               "flush_packets": "1"})
+        except (av.error.FFmpegError, OSError) as e:
+            raise VideoError(f"{path}: cannot write a video there: {e}") from None
+        self._vs = None
+        self._as = None
+        self._resampler = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+    def _open_streams(self, h, w):
+        import av
+
+        vs = self._container.add_stream(self.codec, rate=self.rate)
+        vs.pix_fmt = "yuv420p"
+        vs.height, vs.width = h, w
+        opts = _h264_options(self.codec, self._crf)
+        if self.codec == "libx264":
+            opts.update({"tune": "zerolatency", "g": str(self._gop),
+                         "keyint_min": str(self._gop), "sc_threshold": "0"})
+        else:
+            vs.codec_context.gop_size = self._gop
+        vs.options = opts
+        vs.codec_context.time_base = 1 / self.rate
+        self._vs = vs
+        if self.sample_rate:
+            a = self._container.add_stream("aac", rate=AUDIO_RATE)
+            a.layout = "mono"
+            self._as = a
+            self._resampler = av.AudioResampler(format="fltp", layout="mono",
+                                                rate=AUDIO_RATE, frame_size=1024)
+        self.info = {"fps": float(self.rate), "video_codec": self.codec,
+                     "audio_codec": "aac" if self.sample_rate else None,
+                     "height": h, "width": w, "format": "mp4"}
+
+    def add_frame(self, frame) -> None:
+        """Encode one RGB frame (uint8, (H, W, 3)); it is shown at ``n / fps``."""
+        import av
+
+        frame = np.asarray(frame)
+        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+            raise VideoError(f"video frames must be uint8 (H, W, 3), got {frame.dtype} "
+                             f"{frame.shape}")
+        frame = _even(frame)
+        if self._vs is None:
+            self._open_streams(*frame.shape[:2])
+            for a in self._pending_audio:
+                self._encode_audio(a)
+            self._pending_audio = []
+        vf = av.VideoFrame.from_ndarray(frame, format="rgb24")
+        vf.pts = self.n
+        vf.time_base = 1 / self.rate
+        for packet in self._vs.encode(vf):
+            self._container.mux(packet)
+        self.n += 1
+
+    def add_audio(self, samples) -> None:
+        """Append mono speech samples (int16, or float in [-1, 1]) at ``sample_rate``."""
+        if not self.sample_rate:
+            raise VideoError("this writer was opened without a sample_rate: it has no sound")
+        a = np.asarray(samples)
+        if a.ndim != 1:
+            raise VideoError(f"audio must be mono, shape (n_samples,), got {a.shape}")
+        if not len(a):
+            return
+        if self._vs is None:  # the streams are made with the first frame
+            self._pending_audio.append(a)
+            return
+        self._encode_audio(a)
+
+    def _encode_audio(self, a):
+        import av
+
+        if a.dtype.kind in "iu":
+            a = a.astype(np.float32) / 32768.0
+        a = np.ascontiguousarray(a.astype(np.float32)[None, :])
+        f = av.AudioFrame.from_ndarray(a, format="flt", layout="mono")
+        f.sample_rate = self.sample_rate
+        f.pts = self._audio_in
+        f.time_base = Fraction(1, self.sample_rate)
+        self._audio_in += a.shape[1]
+        for af in self._resampler.resample(f):
+            self._mux_audio(af)
+
+    def _mux_audio(self, af):
+        af.pts = self._audio_pts
+        af.time_base = Fraction(1, AUDIO_RATE)
+        self._audio_pts += af.samples
+        for packet in self._as.encode(af):
+            self._container.mux(packet)
+
+    def close(self) -> dict:
+        """Flush the encoders and finish the file; returns the summary dict."""
+        if self._closed:
+            return self.info
+        self._closed = True
+        try:
+            if self.n == 0:
+                raise VideoError(f"no video frames to write to {self.path}")
+            for packet in self._vs.encode(None):
+                self._container.mux(packet)
+            if self._as is not None:
+                for af in self._resampler.resample(None):
+                    self._mux_audio(af)
+                for packet in self._as.encode(None):
+                    self._container.mux(packet)
+            self._container.close()
+        except BaseException:
+            self.abort()
+            raise
+        self.info.update(frames=self.n, duration=self.n / float(self.rate),
+                         audio_duration=(self._audio_in / self.sample_rate
+                                         if self.sample_rate else None))
+        return self.info
+
+    def abort(self) -> None:
+        """Stop and remove the partial file."""
+        self._closed = True
+        try:
+            self._container.close()
+        except Exception:  # noqa: BLE001 - the file is removed anyway
+            pass
+        self.path.unlink(missing_ok=True)

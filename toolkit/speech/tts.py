@@ -434,3 +434,198 @@ def write_wav(path, audio: np.ndarray, sample_rate: int) -> None:
             w.setsampwidth(2)
             w.setframerate(int(sample_rate))
             w.writeframes(a.tobytes())
+
+
+# --- incremental synthesis: phones and audio as espeak-ng produces them -----------------
+@dataclass
+class SpeechChunk:
+    """What a streamed synthesis has produced since the previous chunk.
+
+    Attributes
+    ----------
+    audio : ndarray of shape (n,), int16
+        New samples (they continue the previous chunks' audio).
+    phones : list of str
+        Phones whose interval is now final (it can neither grow nor merge any more).
+    durations : ndarray of shape (len(phones),), float
+        Their durations in seconds (samples / sample_rate, as :func:`synthesize` gives them).
+    sample_rate : int
+    final : bool
+        The last chunk: every phone has been given, and the durations add up exactly to the
+        audio's length.
+    """
+
+    audio: np.ndarray
+    phones: list
+    durations: np.ndarray
+    sample_rate: int
+    final: bool = False
+
+
+class _Joiner:
+    """Intervals (label, start, end) in samples -> those that can no longer merge."""
+
+    def __init__(self):
+        self.pending = None
+        self.out = []
+
+    def add(self, label, s, e):
+        p = self.pending
+        if p is not None and e <= p[2]:
+            return  # already covered
+        if p is not None and (p[0] == label or s < p[2]):
+            self.pending = (p[0], p[1], e)  # equal labels merge, as synthesize merges them
+            return
+        if p is not None:
+            self.out.append(p)
+        self.pending = (label, s, e)
+
+    def take(self, flush=False):
+        if flush and self.pending is not None:
+            self.out.append(self.pending)
+            self.pending = None
+        out, self.out = self.out, []
+        return out
+
+
+class _QueueList:
+    """A list-like ``append`` that forwards to a queue (the callback's collector)."""
+
+    def __init__(self, q, kind):
+        self.q, self.kind = q, kind
+
+    def append(self, item):
+        self.q.put((self.kind, item))
+
+
+def synthesize_stream(text: str, voice: str = "en-us", rate: int | None = None,
+                      inventory=DEFAULT_INVENTORY):
+    """Speak ``text`` with espeak-ng, yielding :class:`SpeechChunk` objects as the engine
+    produces audio and phoneme events, long before the whole text is synthesised.
+
+    espeak-ng runs in a background thread (one ``espeak_Synth`` call per piece of
+    :data:`CHUNK_CHARS`, as :func:`synthesize`); its callback hands over each buffer of
+    audio with its phoneme events. A phone is given once its interval is final: its end is
+    the next phoneme's start, and it cannot merge with the next phone (equal labels merge,
+    as in :func:`synthesize`, whose phones, durations and mapping the stream reproduces).
+
+    Raises
+    ------
+    ToolkitError
+        As :func:`synthesize` (raised from the generator, before or while it yields).
+    """
+    import queue
+
+    if not isinstance(text, str) or not text.strip():
+        raise ToolkitError("nothing to say: the text is empty; give a sentence, e.g. "
+                           "--text \"We are working on facial animation\"")
+    text = " ".join(text.split())
+    if rate is not None and not 80 <= int(rate) <= 450:
+        raise ToolkitError(f"speaking rate {rate} words per minute is outside 80..450")
+    inventory = tuple(inventory)
+    q: queue.Queue = queue.Queue()
+    pieces = _chunks(text)
+    stop = threading.Event()
+
+    def work():
+        global _current
+        try:
+            with _lock:
+                lib, sr, _, default_rate = _load()
+                if lib.espeak_SetVoiceByName(voice.encode()) != _EE_OK:
+                    raise ToolkitError(f"espeak-ng has no voice {voice!r}; try 'en-us' or 'en'")
+                lib.espeak_SetParameter(_RATE, int(rate) if rate is not None else default_rate,
+                                        0)
+                q.put(("rate", sr))
+                for k, piece in enumerate(pieces):
+                    if stop.is_set():
+                        break
+                    col = _Collector()
+                    col.chunks, col.events = _QueueList(q, "audio"), _QueueList(q, "event")
+                    _current = col
+                    data = piece.encode("utf-8")
+                    buf = ctypes.create_string_buffer(data)
+                    rc = lib.espeak_Synth(buf, len(data) + 1, 0, _POS_CHARACTER, 0, _CHARS_UTF8,
+                                          None, None)
+                    if rc != _EE_OK:
+                        raise ToolkitError(f"espeak-ng could not synthesise "
+                                           f"{_context(piece, 0)!r} (code {rc})")
+                    lib.espeak_Synchronize()
+                    q.put(("piece_end", k))
+            q.put(("done", None))
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer
+            q.put(("error", e))
+
+    thread = threading.Thread(target=work, name="espeak-stream", daemon=True)
+    thread.start()
+    sr = None
+    joiner = _Joiner()
+    offset = 0          # samples of the pieces before the current one
+    events, n_piece, k_piece = [], 0, 0
+    fed_to = 0          # global sample the joiner has been fed up to
+    spoken = False
+    held = None         # an item taken from the queue too early, handled next
+    try:
+        while True:
+            kind, item = held if held is not None else q.get()
+            held = None
+            if kind == "error":
+                raise item
+            if kind == "rate":
+                sr = item
+                continue
+            if kind == "event":
+                events.append(item)
+                continue
+            if kind == "done":
+                return
+            audio = np.zeros(0, np.int16)
+            end_piece = kind == "piece_end"
+            if kind == "audio":
+                audio = np.asarray(item).astype(np.int16, copy=False)
+                n_piece += len(audio)
+                # the events of a buffer come with it (the callback queues both): take them
+                while held is None:
+                    try:
+                        nxt = q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if nxt[0] == "event":
+                        events.append(nxt[1])
+                    else:
+                        held = nxt
+            if events or end_piece:
+                piece = pieces[k_piece]
+                lab, bnd = (_map_events(events, n_piece, piece, inventory, voice) if events
+                            else ([SILENCE], [(0, n_piece)]))
+                if end_piece:
+                    limit = n_piece
+                else:
+                    # intervals ending at the last phoneme's start are final; its own is not
+                    starts = np.maximum.accumulate([min(max(e[0], 0), n_piece) for e in events])
+                    limit = int(starts[-1])
+                for lb, (s0, e0) in zip(lab, bnd):
+                    if e0 <= limit and offset + e0 > fed_to and e0 > s0:
+                        joiner.add(lb, offset + s0, offset + e0)
+                        fed_to = offset + e0
+            last = end_piece and k_piece == len(pieces) - 1
+            if end_piece:
+                offset += n_piece
+                events, n_piece = [], 0
+                k_piece += 1
+            got = joiner.take(flush=last)
+            spoken = spoken or any(g[0] not in (SILENCE, SHORT_PAUSE) for g in got)
+            if last and not spoken:
+                raise ToolkitError(f"no pronounceable words in {_context(text, 0)!r}: "
+                                   "espeak-ng produced only silence; give text with words")
+            if len(audio) or got or last:
+                yield SpeechChunk(audio=audio, phones=[g[0] for g in got],
+                                  durations=np.array([(g[2] - g[1]) / sr for g in got]),
+                                  sample_rate=sr, final=last)
+            if last:
+                return
+    finally:
+        stop.set()
+        if thread.is_alive():
+            # drain so that the worker is never blocked, then let it finish its piece
+            thread.join(timeout=30)
