@@ -80,10 +80,13 @@ class StreamingAnimator:
     feature_params : dict, optional
     progress : bool, optional
         Progress bars of the feature fit.
+    voice : str or None
+        espeak-ng voice to load now (:meth:`warm_up`); None: load nothing yet.
     """
 
     def __init__(self, db=None, *, features: str = "lle", selector: str = "viterbi_stream",
-                 lag: int | None = 10, params=None, feature_params=None, progress=None):
+                 lag: int | None = 10, params=None, feature_params=None, progress=None,
+                 voice: str | None = "en-us"):
         from toolkit.animate.pipeline import _open_db
         from toolkit.animate.render import database_mask
         from toolkit.features import fit_feature_space
@@ -105,6 +108,17 @@ class StreamingAnimator:
         self.base = StreamingDatabase.from_database(self.db, self.space.features, self.params)
         self.mask = database_mask(self.db)
         self.fps = float(self.db.fps)
+        self.voice = voice
+        #: espeak-ng's sample rate, known after the first (warm-up) stream
+        self.sample_rate = None
+        if voice is not None:
+            self.warm_up(voice)
+
+    def warm_up(self, voice: str = "en-us") -> None:
+        """Load espeak-ng and its voice, and run one tiny stream end to end, so that the
+        first real text pays for none of it (all text-independent)."""
+        for _ in self.frames("a", voice=voice):
+            pass
 
     def _render(self, k: int, index: int) -> np.ndarray:
         from toolkit.animate.render import iter_frames
@@ -189,6 +203,8 @@ class StreamingAnimator:
             "first_frame_seconds": state["first"], "seconds": time.perf_counter() - t0,
             "lag": self.lag, "selector": self.selector_name,
         }
+        if sr is not None:
+            self.sample_rate = sr
 
 
 def animate_stream(text: str, out, *, db=None, features: str = "lle",
@@ -222,13 +238,12 @@ def animate_stream(text: str, out, *, db=None, features: str = "lle",
     t = time.perf_counter()
     anim = animator or StreamingAnimator(db, features=features, selector=selector, lag=lag,
                                          params=params, feature_params=feature_params,
-                                         progress=progress)
+                                         progress=progress, voice=voice)
     prepare = time.perf_counter() - t
     indices, reasons, exact, offline = [], [], 0, 0
-    from toolkit.speech.tts import _load
-
-    sr = _load()[1]  # espeak-ng's rate, known before the first chunk
-    with FragmentedMP4Writer(out, anim.fps, sr) as w:
+    if anim.sample_rate is None:
+        anim.warm_up(voice)  # espeak-ng's sample rate, before the first frame is written
+    with FragmentedMP4Writer(out, anim.fps, anim.sample_rate) as w:
         for f in anim.frames(text, voice=voice, rate=rate):
             if len(f.audio):
                 w.add_audio(f.audio)

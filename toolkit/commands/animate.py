@@ -1,5 +1,6 @@
 """`toolkit animate`: text (spoken by TTS, or recorded) to a talking-head video (MP4 with the
-speech), optionally a PNG strip."""
+speech), optionally a PNG strip; with ``--stream``, live: a fragmented MP4 written while the
+text is still being spoken."""
 
 from toolkit.commands._common import add_params_argument
 
@@ -38,14 +39,54 @@ def register(sub):
                    "animated instead of TTS and muxed into the video")
     p.add_argument("--voice", default="en-us", help="espeak-ng voice (default en-us)")
     p.add_argument("--rate", type=int, default=None, help="speaking rate, words per minute")
+    p.add_argument("--stream", action="store_true",
+                   help="stream: select and render frames while espeak-ng is still speaking "
+                   "and write a fragmented MP4 that a player can show while it is being "
+                   "written; prints the time to the first frame")
+    p.add_argument("--lag", type=int, default=10, metavar="FRAMES",
+                   help="with --stream: the most frames a frame may wait before the best "
+                   "current path decides it (default 10; frames decided earlier are exact)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
+
+
+def run_stream(args):
+    import json
+
+    from toolkit.animate.streaming import animate_stream
+    from toolkit.errors import ConfigError
+
+    for flag, value in (("--audio", args.audio), ("--strip", args.strip),
+                        ("--export", args.export), ("--frames", args.frames)):
+        if value is not None:
+            raise ConfigError(f"--stream cannot be combined with {flag}; leave out one of "
+                              "them (the offline animation writes strips, exports and frames)")
+    if args.lag < 0:
+        raise ConfigError(f"--lag {args.lag}: give a number of frames >= 0")
+    selector = "viterbi_stream" if args.selector == "viterbi" else args.selector
+    s = animate_stream(args.text, args.out, db=args.db, features=args.features,
+                       selector=selector, lag=args.lag, params=args.params, voice=args.voice,
+                       rate=args.rate)
+    if args.json:
+        s = {k: v for k, v in s.items() if k not in ("indices", "reasons", "durations")}
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"wrote {s['out']} live (fragmented MP4): {s['frames']} frames at {s['fps']:g} fps "
+          f"({s['duration']:.2f} s, {s['video_codec']} + aac), {len(s['phones'])} phones")
+    print(f"time to first frame {s['first_frame_seconds']:.3f} s; streamed in "
+          f"{s['seconds']:.2f} s ({s['realtime_factor']:.1f}x real time); selector "
+          f"{s['selector']} lag {s['lag']}: {s['exact_frames']} frames exact, "
+          f"{s['forced']} forced by the lag")
+    return 0
 
 
 def run(args):
     import json
 
     from toolkit.animate.pipeline import animate
+
+    if args.stream:
+        return run_stream(args)
 
     s = animate(args.text, args.out, db=args.db, features=args.features,
                 selector=args.selector, params=args.params, strip=args.strip,
