@@ -33,7 +33,6 @@ dropped, and neighbour tables are kept for a bounded number of candidate-set pai
 
 from __future__ import annotations
 
-import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -588,7 +587,4 @@ def open_stream(base: StreamingDatabase, selector="viterbi_stream", *, lag=None,
             raise ConfigError(f"selector {getattr(cls, 'name', cls)!r} cannot stream (it has "
                               "no advance()); use a streaming selector such as viterbi_stream")
         sel = cls(lag=lag, **selector_params)
-    with warnings.catch_warnings():
-        warnings.simplefilter("default")
-        lattice = base.open(source)
-    return SelectionStream(lattice, sel)
+    return SelectionStream(base.open(source), sel)

@@ -202,11 +202,11 @@ def check_streaming_bounded_memory(selector):
     # Guarantees: memory is bounded for long inputs: streaming random phones through a
     # StreamLattice with a finite lag, the steps of state the selector (held_steps()) and
     # its lattice hold never exceed lag + 2, and the peak memory of a stream ten times
-    # longer (the same 4 s ten times over) is not larger (within 25 % + 64 KiB): a stream can run for
-    # hours.
+    # longer (the same 4 s ten times over) is not larger (within 25 % + 64 KiB): a stream
+    # can run for hours.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # phones the random database lacks
-        db, base = _stream_base()
+        _, base = _stream_base()
         phones = ("SIL", "AA", "M", "IY", "UW", "S")
         lag = 8
         short = _chunks(phones, 4.0)
