@@ -17,7 +17,13 @@ for ``j`` only if ``acc[k] + alpha_c w_p`` is below an upper bound ``u[j]`` of `
 the better of the best neighbour and the cheapest-``acc`` predecessor; a neighbour that is
 cut from the dense part is still compared through its exact cost. With the predecessors
 sorted by ``acc``, each ``j`` needs only a prefix of them; rows with similar prefix lengths
-share a block that fits a core's cache. The result is the minimum, not an approximation.
+share a block that fits a core's cache. Before that, predecessors that another one
+*dominates* are dropped: if ``acc[k'] + alpha_c f(k', k) <= acc[k]``, the triangle inequality
+gives ``acc[k'] + alpha_c f(k', j) <= acc[k] + alpha_c f(k, j)`` for every ``j``, so ``k``
+never prices a jump below ``k'`` (the cheapest :data:`DOMINATORS` are tried as ``k'``; on
+the built-in speaker this keeps about a quarter of the predecessors, and the tests leave
+room for the float round-off of the product form). The result is the minimum, not an
+approximation.
 Steps with fewer than :data:`DIRECT_ELEMENTS` pairs are computed whole in one block instead,
 where the bookkeeping would cost more than it saves.
 """
@@ -32,6 +38,10 @@ import numpy as np
 BLOCK_ELEMENTS = 1 << 16
 #: Below this many pairs a Viterbi step is computed whole, unpruned: fewer numpy calls.
 DIRECT_ELEMENTS = 1 << 17
+#: Steps with more predecessors than this first drop the dominated ones.
+DOMINANCE_MIN = 384
+#: How many of the cheapest predecessors are tried as dominators of the others.
+DOMINATORS = 192
 
 
 class PairVectors(NamedTuple):
@@ -134,17 +144,75 @@ def best_transitions(vectors: PairVectors, rows, cols, acc, wp: float, nb, n_pre
     sbest = vals[ar, c]
     sarg = nb.pos[ar, c]
 
-    # upper bound per j, and the prefix of acc-sorted predecessors that can beat it
-    order = np.argsort(a, kind="stable")
-    a_sorted = a[order]
-    Va = np.ascontiguousarray(vectors.Vc[rows[order]].T)
+    # dense part over the predecessors no other one dominates, sorted by acc
+    tol = _tolerance(vectors, rows)
+    keep = _undominated(vectors, rows, a, tol) if len(rows) > DOMINANCE_MIN else None
+    order = np.argsort(a if keep is None else a[keep], kind="stable")
+    if keep is not None:
+        order = keep[order]
+    dbest, darg = _dense_prefix(vectors, rows[order], a[order], cols, wp, sbest, tol)
+    darg = order[darg]
+    if prev is not None:
+        darg = prev[darg]
+    better = sbest <= dbest
+    best = np.where(better, sbest, dbest) + off
+    arg = np.where(better, sarg, darg)
+    return best, arg
+
+
+def _tolerance(vectors, rows) -> float:
+    """A bound on the error of ``alpha_c f`` from the matrix product, for these rows.
+
+    ``|q_a - q_b|^2`` from the product errs by about ``(d + 2) eps (|q_a|^2 + |q_b|^2)``,
+    which near ``f = 0`` becomes ``sqrt`` of that in ``f``: the pruning tests leave that
+    much room, so that they never drop a pair the all-pairs computation would pick.
+    """
+    U = vectors.U
+    d = U.shape[1] - 2
+    if not len(rows):
+        return 0.0
+    alpha2 = float(vectors.Vc[rows[0], d])  # V0[:, d] is 1: this column is alpha_c^2
+    qmax2 = float(U[rows, d].max())
+    eps = float(np.finfo(U.dtype).eps)
+    return float(np.sqrt(alpha2 * 4.0 * (d + 2) * eps * 2.0 * qmax2)) + 1e-12
+
+
+def _undominated(vectors, rows, a, tol: float) -> np.ndarray:
+    """Positions of the predecessors not dominated by one of the cheapest few.
+
+    ``k`` is dominated by ``k'`` when ``a[k'] + alpha_c f(k', k) <= a[k]``: by the triangle
+    inequality ``a[k'] + alpha_c f(k', j) <= a[k] + alpha_c f(k, j)`` for every ``j``, so
+    ``k`` can never price a pair below ``k'`` (both as jumps, ``w_p + f``) and is left out
+    of the dense part. The dominators tried are the :data:`DOMINATORS` cheapest; ties in
+    ``a`` with ``f = 0`` keep both (the test leaves room for round-off).
+    """
+    K = len(a)
+    m = min(DOMINATORS, K)
+    p = np.argpartition(a, m - 1)[:m] if m < K else np.arange(K)
+    F = vectors.U[rows] @ vectors.Vc[rows[p]].T  # (K, m): (alpha_c f)^2
+    np.maximum(F, 0, out=F)
+    np.sqrt(F, out=F)
+    F += a[p].astype(F.dtype)
+    F[p, np.arange(m)] = np.inf  # a predecessor does not dominate itself
+    low = F.min(axis=1)
+    room = tol + 1e-6 * (1.0 + np.abs(a))
+    return np.flatnonzero(~(low.astype(np.float64) + room <= a))
+
+
+def _dense_prefix(vectors, rows, a_sorted, cols, wp, sbest, tol: float):
+    """``min_k a[k] + w_p + alpha_c f(rows[k], cols[j])`` over predecessors sorted by ``a``,
+    each ``j`` compared only with the prefix that can beat its upper bound; returns the
+    minimum and its position in ``rows``."""
+    Lb = len(cols)
+    Va = np.ascontiguousarray(vectors.Vc[rows].T)
     Ub = vectors.U[cols]
     f0 = Ub @ Va[:, 0]  # alpha_c^2 f^2 to the cheapest predecessor
     np.maximum(f0, 0, out=f0)
     np.sqrt(f0, out=f0)
     u = np.minimum(sbest, a_sorted[0] + wp + f0)
-    # a little slack for float32 round-off; the cheapest predecessor is always kept
-    need = np.searchsorted(a_sorted, u - wp + 1e-6 * (1.0 + np.abs(u)), side="right")
+    # room for float round-off; the cheapest predecessor is always kept
+    slack = 1e-6 * (1.0 + np.abs(u)) + tol
+    need = np.searchsorted(a_sorted, u - wp + slack, side="right")
     np.maximum(need, 1, out=need)
     jorder = np.argsort(need, kind="stable")
     n_sorted = need[jorder]
@@ -168,13 +236,7 @@ def best_transitions(vectors: PairVectors, rows, cols, acc, wp: float, nb, n_pre
         darg[jj] = k
         s = e
     dbest += wp
-    darg = order[darg]
-    if prev is not None:
-        darg = prev[darg]
-    better = sbest <= dbest
-    best = np.where(better, sbest, dbest) + off
-    arg = np.where(better, sarg, darg)
-    return best, arg
+    return dbest, darg
 
 
 def _direct(vectors, rows, cols, a, wp, nb, n_prev, prev):
