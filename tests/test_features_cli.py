@@ -71,3 +71,33 @@ def test_bare_features_prints_its_verbs(capsys):
     assert main(["features"]) == 2
     out = capsys.readouterr().out
     assert "fit" in out and "plot" in out
+
+
+def test_fit_summary_says_how_a_disconnected_lle_graph_was_joined(small_corpus, tmp_path,
+                                                                   capsys):
+    """A corpus built to be disconnected: the later sequences in other lighting."""
+    import dataclasses
+
+    db = small_corpus.take(np.arange(600))
+    images = np.array(db.images)
+    second = db.os >= db.os[-1] // 2 + 1
+    images[second] = (images[second] * 0.5 + 10).astype(np.uint8)
+    path = tmp_path / "two-sessions.h5"
+    dataclasses.replace(db, images=images, path=None).save(path)
+    args = ["features", "fit", "--db", str(path), "--features", "lle", "--all",
+            "--cache-dir", str(tmp_path / "cache")]
+    with pytest.warns(RuntimeWarning, match="disconnected parts"):
+        assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "note: the 20-nearest-neighbour graph of the 600 (landmark) images has" in out
+    assert "joined by" in out and "part indicator" in out
+    # the cached space keeps its notes
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "cached (fitted in" in out and "joined by" in out
+    # refusing instead: a one-line error naming the fix
+    cfg = tmp_path / "refuse.toml"
+    cfg.write_text('[features.params.lle]\ndisconnected = "raise"\n')
+    assert main(args + ["--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("toolkit: error:") and "disconnected parts" in err

@@ -267,12 +267,82 @@ def test_lle_fit_transform_returns_the_embedding():
     np.testing.assert_array_equal(lle.fit_transform(images), lle.embedding_)
 
 
-def test_lle_warns_when_the_neighbour_graph_is_disconnected():
-    a = make_check_images(60, seed=1)
-    b = (255 - make_check_images(60, seed=2) // 4).astype(np.uint8)  # far from a
-    with pytest.warns(RuntimeWarning, match="2 disconnected parts.*increase n_neighbors"):
-        lle = LLEFeatures(n_components=3, n_neighbors=8).fit(np.concatenate([a, b]))
-    assert lle.n_graph_components_ == 2
+def _two_sessions(small_corpus, n=600):
+    """Images of the built-in speaker where the later sequences were recorded in other
+    lighting (half as bright): two sessions whose neighbour graphs never meet."""
+    images = np.array(small_corpus.images[:n])
+    second = small_corpus.os[:n] >= small_corpus.os[n - 1] // 2 + 1
+    images[second] = (images[second] * 0.5 + 10).astype(np.uint8)
+    return images, second
+
+
+def test_lle_joins_a_disconnected_neighbour_graph_and_says_so(small_corpus):
+    from toolkit_plugins.lle.estimator import part_share
+
+    images, second = _two_sessions(small_corpus)
+    assert 0 < second.sum() < len(images)
+    with pytest.warns(RuntimeWarning, match="disconnected parts .*joined by"):
+        lle = LLEFeatures().fit(images)
+    assert lle.n_graph_components_ >= 2
+    assert lle.component_sizes_.sum() == len(images)
+    pairs = lle.n_graph_components_ * (lle.n_graph_components_ - 1) // 2
+    assert lle.bridges_.shape == (pairs, 2)  # one edge per pair of parts, as Isomap
+    # the bridges make the graph one: the cost has a single null vector, the embedding
+    # is unique (orthonormal, centred, eigenvalues above zero)
+    y = lle.embedding_
+    np.testing.assert_allclose(y.T @ y, np.eye(12), atol=1e-8)
+    np.testing.assert_allclose(y.sum(axis=0), 0.0, atol=1e-8)
+    assert lle.eigenvalues_[0] > 1e-12
+    assert any("joined by" in n for n in lle.fit_notes_)
+    assert lle.part_share_.shape == (12,) and lle.part_share_.max() <= 1 + 1e-12
+    assert any("part indicator" in n for n in lle.fit_notes_)
+    # without the bridges the first coordinates would be exact part indicators
+    assert part_share(np.eye(3)[[0, 0, 1, 1, 2]], np.array([0, 0, 1, 1, 2]))[:2] == \
+        pytest.approx([1.0, 1.0])
+
+
+def test_lle_bridged_graph_is_connected_and_its_weights_sum_to_one(small_corpus):
+    from toolkit_plugins.lle.neighbours import (
+        bridged_neighbours,
+        component_bridges,
+        graph_components,
+    )
+
+    images, second = _two_sessions(small_corpus, 400)
+    sums = box_sums(images, 2).reshape(400, -1)
+    x = sums / (4 * 255.0)
+    d = ((x[:, None] - x[None]) ** 2).sum(-1)
+    np.fill_diagonal(d, np.inf)
+    ind = np.argsort(d, axis=1)[:, :10]
+    count, labels = graph_components(ind)
+    assert count >= 2
+    for c in range(count):  # each part lies in one session
+        assert len(np.unique(second[labels == c])) == 1
+    bridges = component_bridges(labels, x, sums, 1 / (4 * 255.0))
+    assert bridges.shape == (count * (count - 1) // 2, 2)
+    assert all(labels[i] != labels[j] for i, j in bridges)
+    # between the two sessions the bridge is the closest cross pair (exact here: the
+    # proposals are measured in the pixels themselves)
+    first, other = labels[np.flatnonzero(~second)[0]], labels[np.flatnonzero(second)[0]]
+    for i, j in bridges:
+        if {labels[i], labels[j]} == {first, other}:
+            cross = d[np.ix_(labels == labels[i], labels == labels[j])]
+            assert d[i, j] == pytest.approx(cross.min())
+    wide = bridged_neighbours(ind, bridges)
+    np.testing.assert_array_equal(wide[:, :10], ind)
+    assert graph_components(wide)[0] == 1
+    for i, j in bridges:
+        assert j in wide[i] and i in wide[j]
+    w = np.where(wide >= 0, 1.0 / (wide >= 0).sum(axis=1, keepdims=True), 0.0)
+    a = reconstruction_operator(w, wide)
+    np.testing.assert_allclose(a @ np.ones(400), 0.0, atol=1e-12)
+
+
+def test_lle_refuses_a_disconnected_graph_when_asked(small_corpus):
+    images, _ = _two_sessions(small_corpus)
+    with pytest.raises(ValueError, match=r"graph of the 600 .*images has \d+ disconnected "
+                                         r"parts \(\d+, \d+.*set disconnected='connect'"):
+        LLEFeatures(disconnected="raise").fit(images)
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -280,6 +350,7 @@ def test_lle_warns_when_the_neighbour_graph_is_disconnected():
     ({"eigen_solver": "arpack"}, "eigen_solver must be one of"),
     ({"n_neighbors": 30, "n_landmarks": 25}, "and of landmarks \\(25\\)"),
     ({"n_components": 79}, "n_components=79 must be between 1 and"),
+    ({"disconnected": "drop"}, "disconnected must be one of"),
 ])
 def test_lle_rejects_bad_parameters(kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -39,6 +39,8 @@ def reconstruction_operator(weights, indices):
     Parameters
     ----------
     weights, indices : ndarray of shape (n, k)
+        Entries with ``indices < 0`` are absent (rows with fewer neighbours, as
+        :func:`toolkit_plugins.lle.neighbours.bridged_neighbours` pads them).
 
     Returns
     -------
@@ -47,8 +49,13 @@ def reconstruction_operator(weights, indices):
     from scipy import sparse
 
     n, k = weights.shape
-    w = sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, n * k + 1, k)),
-                          shape=(n, n))
+    if (indices >= 0).all():
+        w = sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, n * k + 1, k)),
+                              shape=(n, n))
+    else:
+        keep = indices >= 0
+        w = sparse.csr_matrix((weights[keep], (np.nonzero(keep)[0], indices[keep])),
+                              shape=(n, n))
     return (sparse.identity(n, format="csr") - w).tocsc()
 
 

@@ -17,6 +17,7 @@ import warnings
 
 import numpy as np
 
+from toolkit.errors import ToolkitError
 from toolkit.features import FeatureExtractor
 from toolkit.features.preprocessing import box_sums, downscale, randomized_pca
 from toolkit_plugins.lle.eigensolver import (
@@ -25,11 +26,36 @@ from toolkit_plugins.lle.eigensolver import (
     reconstruction_operator,
 )
 from toolkit_plugins.lle.neighbours import (
+    barycenter_weights,
+    bridged_neighbours,
+    component_bridges,
     exact_neighbours,
+    graph_components,
     local_grams,
     query_blocks,
     weights_from_gram,
 )
+
+
+class DisconnectedGraphError(ToolkitError, ValueError):
+    """The neighbour graph falls apart and ``disconnected='raise'`` asked to refuse (a
+    ValueError, and a ToolkitError that the CLI reports as one line)."""
+
+
+#: The values of ``LLEFeatures(disconnected=...)``.
+DISCONNECTED = ("connect", "raise")
+
+
+def part_share(y, labels) -> np.ndarray:
+    """Per coordinate, the share of its variance explained by the graph part of each
+    sample (1: a pure part indicator, 0: every part spans the same mean)."""
+    y = np.asarray(y, np.float64)
+    total = y.var(axis=0)
+    within = np.zeros(y.shape[1])
+    for c in np.unique(labels):
+        part = y[labels == c]
+        within += len(part) * part.var(axis=0)
+    return np.where(total > 0, 1 - within / len(y) / np.where(total > 0, total, 1), 0.0)
 
 
 class LLEFeatures(FeatureExtractor):
@@ -63,6 +89,15 @@ class LLEFeatures(FeatureExtractor):
         warning is given when a wanted eigenvector's residual ends above 100 x tol.
     random_state : int, default 0
         Seeds the landmark subset, the PCA and the eigensolver's start.
+    disconnected : {'connect', 'raise'}, default 'connect'
+        What to do when the neighbour graph falls apart (separate sessions, lighting,
+        a run of identical frames): LLE's cost then has one null vector per part, and its
+        first coordinates only tell the parts apart. 'connect' joins every pair of parts
+        by its closest images, each added to the other's neighbours (as scikit-learn's
+        Isomap does), warns and says so in ``fit_notes_``; the embedding is then unique,
+        but a weak bridge leaves a coordinate that mostly separates the parts.
+        'raise' refuses with a :class:`DisconnectedGraphError` (a ValueError) that
+        names the parts' sizes.
 
     Attributes
     ----------
@@ -83,16 +118,27 @@ class LLEFeatures(FeatureExtractor):
         Share of the landmarks whose neighbours the PCA bound settled (the others were
         searched by brute force).
     n_graph_components_ : int
-        Connected components of the landmarks' neighbour graph (more than 1 gives a
-        degenerate embedding; a warning says so).
+        Connected components of the landmarks' neighbour graph, before any joining.
+    component_sizes_ : ndarray of int
+        Their sizes, largest first.
+    bridges_ : ndarray of shape (n_bridges, 2), int
+        Landmark pairs added as each other's neighbours to join the parts (none when
+        the graph is connected).
+    part_share_ : ndarray of shape (n_components,)
+        Per coordinate, the share of its variance that the graph parts explain
+        (:func:`part_share`; 1: a part indicator; all 0 for a connected graph).
+    fit_notes_ : list of str
+        What the fit did beyond the usual, for the fit summary (`toolkit features fit`
+        prints it): the joining of a disconnected graph and how far the coordinates still
+        separate the parts.
     """
 
     name = "lle"
-    version = "3"
+    version = "4"
 
     def __init__(self, n_components=12, n_neighbors=20, reg=1e-3, pca_components=50,
                  downscale=2, n_candidates=60, n_landmarks=None, eigen_solver="lobpcg",
-                 tol=1e-9, random_state=0):
+                 tol=1e-9, random_state=0, disconnected="connect"):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.reg = reg
@@ -103,6 +149,7 @@ class LLEFeatures(FeatureExtractor):
         self.eigen_solver = eigen_solver
         self.tol = tol
         self.random_state = random_state
+        self.disconnected = disconnected
 
     def _sums(self, images):
         """Block sums of the (downscaled) images as (n, p) uint16 rows, and their scale."""
@@ -121,12 +168,14 @@ class LLEFeatures(FeatureExtractor):
         return out
 
     def _fit(self, images):
-        from scipy.sparse.csgraph import connected_components
         from sklearn.neighbors import NearestNeighbors
 
         if self.eigen_solver not in EIGEN_SOLVERS:
             raise ValueError(f"eigen_solver must be one of {EIGEN_SOLVERS}, "
                              f"got {self.eigen_solver!r}")
+        if self.disconnected not in DISCONNECTED:
+            raise ValueError(f"disconnected must be one of {DISCONNECTED}, "
+                             f"got {self.disconnected!r}")
         n = len(images)
         k = int(self.n_neighbors)
         n_land = min(n, int(self.n_landmarks or n))
@@ -165,18 +214,18 @@ class LLEFeatures(FeatureExtractor):
             sl, zl, sl, self.nn_, k, c, self.scale_, self_index=np.arange(n_land),
             blocks=blocks, candidates=(dz, cand))
         w = weights_from_gram(local_grams(sl, sl, ind, self.scale_, blocks), float(self.reg))
+        ind, w = self._join_components(ind, w, zl, sl, n_land)
         a = reconstruction_operator(w, ind)
-        graph = a.copy()
-        graph.data[:] = 1
-        self.n_graph_components_ = int(connected_components(graph, directed=False)[0])
-        if self.n_graph_components_ > 1:
-            warnings.warn(
-                f"the {k}-nearest-neighbour graph of the {n_land} (landmark) images has "
-                f"{self.n_graph_components_} disconnected parts; LLE then separates the parts "
-                "instead of describing the mouth shapes; increase n_neighbors",
-                RuntimeWarning, stacklevel=3)
         y, vals = bottom_eigenvectors(a, int(self.n_components), solver=self.eigen_solver,
                                       tol=float(self.tol), random_state=seed)
+        if self.n_graph_components_ > 1:
+            self.part_share_ = part_share(y, graph_components(ind[:, :k])[1])
+            split = np.flatnonzero(self.part_share_ >= 0.9)
+            self.fit_notes_.append(
+                f"{len(split)} of the {y.shape[1]} coordinates are at least 90 % part "
+                f"indicator (coordinates {', '.join(map(str, split)) or 'none'})")
+        else:
+            self.part_share_ = np.zeros(y.shape[1])
         self.landmarks_ = land
         self.landmark_embedding_ = y
         self.landmark_sums_ = sl
@@ -190,6 +239,47 @@ class LLEFeatures(FeatureExtractor):
             embedding[rest] = self._map(sums[rest], z[rest])
         self.embedding_ = embedding
         return self
+
+    def _join_components(self, ind, w, z, sums, n_land):
+        """Detect a disconnected neighbour graph; refuse, or join its parts (Isomap's way).
+
+        Sets ``n_graph_components_``, ``component_sizes_``, ``bridges_`` and
+        ``fit_notes_``; returns the neighbour lists and weights the operator is built from.
+        """
+        k = ind.shape[1]
+        count, labels = graph_components(ind)
+        self.n_graph_components_ = count
+        self.component_sizes_ = np.sort(np.bincount(labels))[::-1]
+        self.bridges_ = np.zeros((0, 2), np.int64)
+        self.fit_notes_ = []
+        if count == 1:
+            return ind, w
+        sizes = ", ".join(str(int(c)) for c in self.component_sizes_[:8])
+        sizes += ", ..." if count > 8 else ""
+        what = (f"the {k}-nearest-neighbour graph of the {n_land} (landmark) images has "
+                f"{count} disconnected parts ({sizes} images)")
+        if self.disconnected == "raise":
+            raise DisconnectedGraphError(
+                f"{what}: LLE cannot place them relative to each other, and its first "
+                "coordinates would only tell which part an image is in (recordings from "
+                "separate sessions or lighting do this); increase n_neighbors, normalise the "
+                "lighting, use another feature space, or set disconnected='connect' "
+                "([features.params.lle] in the config) to join the parts")
+        self.bridges_ = component_bridges(labels, z, sums, self.scale_)
+        wide = bridged_neighbours(ind, self.bridges_)
+        weights = np.zeros(wide.shape, np.float64)
+        weights[:, :k] = w
+        changed = np.flatnonzero((wide[:, k:] >= 0).any(axis=1))
+        x = sums.astype(np.float64) * self.scale_
+        for r in changed:
+            nb = wide[r][wide[r] >= 0]
+            weights[r, :len(nb)] = barycenter_weights(x[r:r + 1], x[nb][None], float(self.reg))[0]
+        note = (f"{what}; joined by {len(self.bridges_)} edges between the closest images of "
+                "each pair of parts (as scikit-learn's Isomap); the parts are only weakly "
+                "coupled, so the first coordinates may still mostly separate them")
+        self.fit_notes_.append(note)
+        warnings.warn(note, RuntimeWarning, stacklevel=4)
+        return wide, weights
 
     def _map(self, sums, z):
         """LLE's out-of-sample map: barycentric weights over the exact nearest landmarks."""

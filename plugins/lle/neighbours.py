@@ -227,3 +227,95 @@ def local_grams(q_sums, t_sums, neighbours, scale: float, blocks):
     return gram
 
 
+
+
+def graph_components(neighbours):
+    """Connected components of the symmetrised neighbour graph (``i ~ j`` when either is
+    among the other's neighbours; entries ``< 0`` are absent).
+
+    Returns
+    -------
+    n_components : int
+    labels : ndarray of shape (n,), int
+    """
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(neighbours)
+    rows = np.repeat(np.arange(n), neighbours.shape[1])
+    cols = neighbours.ravel()
+    keep = cols >= 0
+    g = sparse.csr_matrix((np.ones(int(keep.sum()), bool), (rows[keep], cols[keep])),
+                          shape=(n, n))
+    count, labels = connected_components(g, directed=False)
+    return int(count), labels
+
+
+def component_bridges(labels, z, sums, scale: float, n_proposals: int = 64):
+    """One edge between the closest samples of every pair of graph components.
+
+    As scikit-learn's Isomap joins a disconnected neighbour graph
+    (``sklearn.manifold._utils._fix_connected_components``), every pair of components is
+    joined by its closest pair of samples. The pair is found among proposals: each sample
+    of the smaller part's nearest sample of the other part in the PCA coordinates ``z``;
+    the ``n_proposals`` closest of those are measured exactly in the box-filtered pixels
+    and the shortest is taken. (Not certified exact: a PCA-nearest pair can miss the
+    pixel-nearest one; any bridge connects the graph.)
+
+    Parameters
+    ----------
+    labels : ndarray of shape (n,), int
+        Component of every sample (:func:`graph_components`).
+    z : ndarray of shape (n, d)
+        PCA coordinates (or the pixels themselves).
+    sums : ndarray of shape (n, p), uint16
+        Block sums; times ``scale`` they are pixel values.
+
+    Returns
+    -------
+    ndarray of shape (n_pairs, 2), int
+        ``(i, j)`` per pair of components, ``i`` in the lower-numbered one.
+    """
+    from sklearn.neighbors import NearestNeighbors
+
+    parts = [np.flatnonzero(labels == c) for c in range(int(labels.max()) + 1)]
+    index = {}
+    out = []
+    for p in range(len(parts)):
+        for q in range(p + 1, len(parts)):
+            small, large = (p, q) if len(parts[p]) <= len(parts[q]) else (q, p)
+            if large not in index:
+                index[large] = NearestNeighbors(n_neighbors=1).fit(z[parts[large]])
+            dz, near = index[large].kneighbors(z[parts[small]], n_neighbors=1)
+            best = np.argsort(dz[:, 0], kind="stable")[:n_proposals]
+            a, b = parts[small][best], parts[large][near[best, 0]]
+            pix_a = sums[a].astype(np.float64) * scale
+            pix_b = sums[b].astype(np.float64) * scale
+            d = np.einsum("ij,ij->i", pix_a - pix_b, pix_a - pix_b)
+            t = int(np.argmin(d))
+            pair = (int(a[t]), int(b[t])) if small == p else (int(b[t]), int(a[t]))
+            out.append(pair)
+    return np.array(out, np.int64).reshape(-1, 2)
+
+
+def bridged_neighbours(neighbours, bridges):
+    """Neighbour lists with every bridge ``(i, j)`` added to both ``i``'s and ``j``'s list.
+
+    Returns
+    -------
+    ndarray of shape (n, k + m), int
+        The lists, padded with -1 where a sample got fewer than the most extra neighbours
+        ``m``; the first ``k`` columns are ``neighbours`` unchanged.
+    """
+    n, k = neighbours.shape
+    extra = [[] for _ in range(n)]
+    for i, j in np.asarray(bridges).reshape(-1, 2):
+        for a, b in ((i, j), (j, i)):
+            if b not in extra[a] and b not in neighbours[a]:
+                extra[a].append(int(b))
+    m = max((len(e) for e in extra), default=0)
+    out = np.full((n, k + m), -1, np.int64)
+    out[:, :k] = neighbours
+    for a, e in enumerate(extra):
+        out[a, k:k + len(e)] = e
+    return out

@@ -85,6 +85,9 @@ def _fit_all(args, db, names, held_out, params, *, log=print):
         n_train = int(space.train_mask.sum())
         log(f"{name:<12} d={space.dim:<3} train {n_train} / held out {len(db) - n_train} "
             f"samples  {how}")
+        # what the fit did beyond the usual (LLE: the joining of a disconnected graph)
+        for note in getattr(space.extractor, "fit_notes_", None) or ():
+            log(f"{'':<12} note: {note}")
         spaces[name] = space
     return spaces
 
