@@ -7,11 +7,19 @@ A user's file, and command-line overrides on top of it, may only use keys that e
 anything else is a :class:`~toolkit.errors.ConfigError` that lists the valid keys.
 Plugin parameters (``[features.params.lle]``) and cost parameters (``[costs]``) are checked
 by the plugin and by :class:`toolkit.selection.costs.CostParams` when they are used.
+
+Named variants (``[features.variants.lle_k10]`` with ``plugin = "lle"`` and its parameters,
+likewise ``[selectors.variants.NAME]``) and a ``[sweep]`` of lists
+(``"features.lle.n_neighbors" = [8, 12, 20]``) are checked for their shape here (a variant
+names its plugin; a swept path is ``features.NAME.PARAM``, ``selectors.NAME.PARAM`` or
+``costs.KEY`` with a non-empty list of values); their plugins and parameters are checked by
+:mod:`toolkit.evaluation.variants` when a comparison expands them.
 """
 
 from __future__ import annotations
 
 import copy
+import re
 import tomllib
 from pathlib import Path
 
@@ -40,10 +48,14 @@ DEFAULTS: dict = {
         "names": ["lle", "pca"],
         # per plugin: keyword arguments of its constructor, e.g. [features.params.lle]
         "params": {},
+        # named variants: [features.variants.NAME] with plugin = "lle" and its parameters;
+        # NAME is then used in names like a plugin
+        "variants": {},
     },
     "selectors": {
         "names": ["viterbi", "beam", "greedy"],
         "params": {},
+        "variants": {},
     },
     # unit-selection cost parameters (SYSTEM.md section 3), see toolkit.selection.costs.CostParams
     "costs": {
@@ -72,6 +84,12 @@ DEFAULTS: dict = {
         "strip_frames": 16,
         # samples drawn for the embedding scatter of each feature space
         "scatter_samples": 3000,
+    },
+    # a sweep: "features.NAME.PARAM", "selectors.NAME.PARAM" or "costs.KEY" = [values]; every
+    # combination of the values ("product") or the i-th values together ("zip") is a variant,
+    # all run as one comparison on one split (toolkit.evaluation.variants)
+    "sweep": {
+        "mode": "product",
     },
     "run": {
         "seed": 0,
@@ -118,6 +136,48 @@ DEFAULTS: dict = {
 
 # Sections whose keys are free (plugin names -> their parameters).
 _FREE = {("features", "params"), ("selectors", "params")}
+# Sections whose keys are free variant names -> a plugin and its parameters.
+_VARIANTS = {("features", "variants"), ("selectors", "variants")}
+#: What a variant's or a generated sweep variant's name may be made of.
+VARIANT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+SWEEP_MODES = ("product", "zip")
+
+
+def _check_variant(name: str, value, dotted: str, source: str) -> None:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{source}: [{dotted}] must be a table: plugin = \"NAME\" and the "
+                          "plugin's parameters")
+    if not VARIANT_NAME.fullmatch(name):
+        raise ConfigError(f"{source}: variant name {name!r} ([{dotted}]) may hold only letters, "
+                          "digits, '_', '.' and '-', starting with a letter or digit")
+    plugin = value.get("plugin")
+    if not isinstance(plugin, str) or not plugin:
+        raise ConfigError(f"{source}: [{dotted}] needs plugin = \"NAME\" (the plugin this "
+                          f"variant runs), got {plugin!r}")
+
+
+def _check_sweep(key: str, value, source: str) -> None:
+    if key == "mode":
+        if value not in SWEEP_MODES:
+            raise ConfigError(f"{source}: 'sweep.mode' must be one of {', '.join(SWEEP_MODES)}, "
+                              f"got {value!r}")
+        return
+    parts = key.split(".")
+    ok = (len(parts) == 3 and parts[0] in ("features", "selectors")) or \
+        (len(parts) == 2 and parts[0] == "costs")
+    if not ok or not all(parts):
+        raise ConfigError(f"{source}: sweep key {key!r} must be \"features.NAME.PARAM\", "
+                          "\"selectors.NAME.PARAM\" or \"costs.KEY\" (quoted), e.g. "
+                          "\"features.lle.n_neighbors\" = [8, 12, 20]")
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{source}: sweep {key!r} must be a non-empty list of values, got "
+                          f"{value!r}")
+    for v in value:
+        if isinstance(v, (dict, list)):
+            raise ConfigError(f"{source}: sweep {key!r} must list plain values (numbers, "
+                              f"strings, booleans), got {v!r}")
+    if len(set(map(repr, value))) != len(value):
+        raise ConfigError(f"{source}: sweep {key!r} lists a value twice: {value!r}")
 
 
 def _check(user: dict, ref: dict, where: tuple, source: str) -> None:
@@ -127,6 +187,12 @@ def _check(user: dict, ref: dict, where: tuple, source: str) -> None:
         if where in _FREE:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [{dotted}] must be a table of plugin parameters")
+            continue
+        if where in _VARIANTS:
+            _check_variant(key, value, dotted, source)
+            continue
+        if where == ("sweep",):
+            _check_sweep(key, value, source)
             continue
         if key not in ref:
             valid = ", ".join(sorted(ref)) or "(none)"

@@ -17,6 +17,7 @@ so is a metric that fails on one sequence.
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -45,9 +46,9 @@ from toolkit.evaluation.stats import (
     sequences_needed,
     tests_against_best,
 )
-from toolkit.features import fit_feature_space
+from toolkit.evaluation.variants import fit_spaces, plan_comparison
 from toolkit.progress import progress as bar
-from toolkit.registry import get_feature_extractor, get_metric, get_selector
+from toolkit.registry import get_metric
 from toolkit.selection.params import load_params
 
 
@@ -70,14 +71,12 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
     from joblib import Parallel, delayed
 
     t_start = time.perf_counter()
-    feature_names = list(cfg["features"]["names"])
-    selector_names = list(cfg["selectors"]["names"])
-    for n in feature_names:
-        get_feature_extractor(n)
-    for n in selector_names:
-        get_selector(n)
+    # the variants (plugins under their own names, sweeps) and their combinations, checked
+    # before anything runs
+    plan = plan_comparison(cfg)
     for n in cfg["metrics"]["names"]:
         get_metric(n)
+    settings = plan.cost_params(cfg["costs"])
     params = load_params(cfg["costs"])
     if db is None:
         db = open_database(cfg)
@@ -87,64 +86,72 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
                               cfg["split"]["test_sequences"])
     jobs = cfg["run"]["jobs"] if jobs is None else jobs
     log(f"database {db.path or '(in memory)'}: {len(db)} samples, {db.n_sequences} sequences; "
-        f"{len(test_os)} held out for testing")
+        f"{len(test_os)} held out for testing; {len(plan.combinations)} combinations")
 
-    # 1. feature spaces, fitted on the training sequences only (cached on disk)
-    spaces, feature_info = {}, {}
-    for name in feature_names:
-        fparams = cfg["features"]["params"].get(name, {})
-        t0 = time.perf_counter()
-        try:
-            space = fit_feature_space(db, name, fparams, exclude_os=tuple(test_os),
-                                      progress=progress)
-        except Exception as e:  # noqa: BLE001
-            feature_info[name] = {"ok": False, "error": f"{type(e).__name__}: {e}"}
-            log(f"  feature space {name}: FAILED ({type(e).__name__}: {e})")
-            continue
-        spaces[name] = space
-        feature_info[name] = {
-            "ok": True, "params": space.params, "version": space.plugin_version,
-            "dim": int(space.features.shape[1]), "fit_seconds": float(space.fit_seconds),
-            "cache_hit": bool(space.cache_hit), "wall_seconds": time.perf_counter() - t0,
-        }
-        log(f"  feature space {name}: d={space.features.shape[1]}, "
-            f"{'cached' if space.cache_hit else f'fitted in {space.fit_seconds:.1f} s'}")
+    # 1. feature spaces, fitted on the training sequences only (cached on disk), once per
+    # plugin and parameters, in parallel over the variants
+    spaces, feature_info = fit_spaces(db, plan.features, test_os, jobs=jobs,
+                                      progress=progress, log=log)
 
-    # 2. selections, in parallel
+    # 2. selections, in parallel; a combination of the same feature space, selector and cost
+    # setting as another (two names for one variant) is selected once
     light = light_database(db)
-    tasks = [(f, s, o) for f in spaces for s in selector_names for o in test_os]
-    sel_params = {s: dict(cfg["selectors"]["params"].get(s, {})) for s in selector_names}
-    work = (delayed(select_one)(light, spaces[f].features, o, test_os, s, sel_params[s], params,
-                                 allow_own) for f, s, o in tasks)
+    sels = plan.selectors
+    tasks, task_of = [], {}
+    for key, c in plan.combinations.items():
+        f, s, cl = c["features"], c["selector"], c["costs"] or ""
+        if f not in spaces:
+            continue
+        ident = (plan.features[f].identity, sels[s].identity, cl)
+        for o in test_os:
+            if (ident, o) not in task_of:
+                task_of[(ident, o)] = len(tasks)
+                tasks.append((f, s, cl, o))
+            task_of[(key, o)] = task_of[(ident, o)]
+    work = (delayed(select_one)(light, spaces[f].features, o, test_os, sels[s].plugin,
+                                 dict(sels[s].params), settings[cl], allow_own)
+            for f, s, cl, o in tasks)
     it = Parallel(n_jobs=jobs, return_as="generator")(work)
     outputs = list(bar(it, total=len(tasks), desc="selecting", unit="seq", show=progress))
 
     # 3. scoring against the recordings
     combos: dict[str, dict] = {}
-    for f in feature_names:
-        for s in selector_names:
-            key = f"{f}/{s}"
-            combos[key] = {"features": f, "selector": s, "status": "ok", "error": None,
-                           "sequences": {}, "cost": None}
-            if not feature_info[f]["ok"]:
-                combos[key].update(status="failed", error=feature_info[f]["error"])
+    for key, pc in plan.combinations.items():
+        f = pc["features"]
+        combos[key] = {"features": f, "selector": pc["selector"], "status": "ok", "error": None,
+                       "sequences": {}, "cost": None}
+        if pc["costs"]:
+            combos[key]["costs"] = pc["costs"]
+            combos[key]["cost_params"] = settings[pc["costs"]].to_dict()
+        if not feature_info[f]["ok"]:
+            combos[key].update(status="failed", error=feature_info[f]["error"])
     paths = {}
-    for (f, s, o), out in zip(tasks, outputs):
-        key = f"{f}/{s}"
-        name = db.sequence_names[o]
-        if not out["ok"]:
-            combos[key]["status"] = "failed"
-            combos[key]["error"] = out["error"]
-            combos[key]["sequences"][name] = {"status": "failed", "error": out["error"]}
+    scored: dict[int, dict] = {}
+    for key, pc in plan.combinations.items():
+        f = pc["features"]
+        if f not in spaces:
             continue
-        m = score_path(db, spaces[f].features, o, out["indices"], out["seconds"], metrics)
-        m["selected"] = selected_runs(db, out["indices"])
-        combos[key]["sequences"][name] = m
-        if m["status"] != "ok":
-            combos[key]["status"] = "failed"
-            combos[key]["error"] = combos[key]["error"] or f"{name}: {m['error']}"
-            continue
-        paths[(key, o)] = out
+        for o in test_os:
+            t = task_of[(key, o)]
+            out = outputs[t]
+            name = db.sequence_names[o]
+            if not out["ok"]:
+                combos[key]["status"] = "failed"
+                combos[key]["error"] = out["error"]
+                combos[key]["sequences"][name] = {"status": "failed", "error": out["error"]}
+                continue
+            if t not in scored:
+                m = score_path(db, spaces[f].features, o, out["indices"], out["seconds"],
+                               metrics)
+                m["selected"] = selected_runs(db, out["indices"])
+                scored[t] = m
+            m = copy.deepcopy(scored[t])
+            combos[key]["sequences"][name] = m
+            if m["status"] != "ok":
+                combos[key]["status"] = "failed"
+                combos[key]["error"] = combos[key]["error"] or f"{name}: {m['error']}"
+                continue
+            paths[(key, o)] = out
     for key, c in combos.items():
         got = [paths[(key, o)] for o in test_os if (key, o) in paths]
         if got:
@@ -161,7 +168,9 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         "cost_params": params.to_dict(),
         "allow_own": allow_own,
         "environment": environment(),
-        "plugins": plugin_versions(feature_names, selector_names),
+        "plugins": plugin_versions(sorted({v.plugin for v in plan.features.values()}),
+                                   sorted({v.plugin for v in plan.selectors.values()})),
+        "variants": plan.record(),
         "corpus": {"path": db.path, "content_hash": db.content_hash, "samples": len(db),
                    "sequences": db.n_sequences, "fps": db.fps, "synthetic": db.synthetic,
                    "provenance": db.provenance},
@@ -171,6 +180,8 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         "combinations": combos,
         "metrics": metric_metadata(metrics),
     }
+    if plan.sweep:
+        results["sweep"] = plan.sweep_record()
     results["summary"] = summarise(combos, results["metrics"], cfg["metrics"]["bootstrap"],
                                    cfg["metrics"]["alpha"], cfg["run"]["seed"])
     results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
