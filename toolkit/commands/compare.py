@@ -19,6 +19,12 @@ def register(sub):
     p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
     p.add_argument("--out", help="output folder (default: reports/compare-YYYYmmdd-HHMMSS)")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config; -1: all)")
+    p.add_argument("--sweep", action="append", metavar="PATH=V1,V2,...",
+                   help="sweep a parameter, e.g. features.lle.n_neighbors=8,12,20 or "
+                   "costs.alpha_c=0.1,1,10 (repeatable; added to the config's [sweep])")
+    p.add_argument("--sweep-mode", choices=("product", "zip"),
+                   help="every combination of the swept values (product, the default) or "
+                   "the i-th values together (zip): sweep.mode")
     add_params_argument(p)
     add_seed_arguments(p, "seed of the statistics (bootstrap resamples): run.seed")
     p.add_argument("--allow-own", action="store_true",
@@ -35,6 +41,36 @@ def add_seed_arguments(p, seed_help: str) -> None:
     p.add_argument("--split-seed", type=int, metavar="N",
                    help="seed of the held-out test sequences: split.seed")
     p.add_argument("--seed", type=int, metavar="N", help=seed_help)
+
+
+def parse_sweep(texts) -> dict:
+    """``--sweep PATH=V1,V2`` flags as a ``[sweep]`` table; each value is read as TOML
+    (``8`` an int, ``0.1`` a float, ``true`` a bool), else kept as a string."""
+    import tomllib
+
+    from toolkit.errors import ConfigError
+
+    out = {}
+    for text in texts or ():
+        path, eq, values = str(text).partition("=")
+        path = path.strip()
+        if not eq or not path or not values.strip():
+            raise ConfigError(f"--sweep {text!r}: expected PATH=V1,V2,..., e.g. "
+                              "--sweep features.lle.n_neighbors=8,12,20")
+        vals = []
+        for v in values.split(","):
+            v = v.strip()
+            if not v:
+                raise ConfigError(f"--sweep {text!r}: an empty value; separate values by "
+                                  "single commas")
+            try:
+                vals.append(tomllib.loads(f"v = {v}")["v"])
+            except tomllib.TOMLDecodeError:
+                vals.append(v)
+        if path in out:
+            raise ConfigError(f"--sweep {path} is given twice; list all its values in one flag")
+        out[path] = vals
+    return out
 
 
 def overrides_from_args(args) -> dict:
@@ -54,6 +90,10 @@ def overrides_from_args(args) -> dict:
         ov.setdefault("run", {})["seed"] = args.seed
     if getattr(args, "split_seed", None) is not None:
         ov.setdefault("split", {})["seed"] = args.split_seed
+    if getattr(args, "sweep", None):
+        ov.setdefault("sweep", {}).update(parse_sweep(args.sweep))
+    if getattr(args, "sweep_mode", None):
+        ov.setdefault("sweep", {})["mode"] = args.sweep_mode
     return ov
 
 
@@ -64,6 +104,7 @@ def check_params_file(training, cfg, source, db=None):
     import warnings
 
     from toolkit.evaluation.protocol import open_database, split_sequences
+    from toolkit.evaluation.variants import plan_comparison
     from toolkit.selection.params import check_training
 
     if training is None:
@@ -71,10 +112,11 @@ def check_params_file(training, cfg, source, db=None):
     db = open_database(cfg) if db is None else db
     sp = cfg["split"]
     test = split_sequences(db, sp["test_fraction"], sp["seed"], sp["test_sequences"])
+    # by plugin: a variant is the plugin it runs, with its parameters
+    features = {v.plugin: v.params for v in plan_comparison(cfg).features.values()}
     for w in check_training(training, database=db.content_hash,
                             test_sequences=[db.sequence_names[o] for o in test],
-                            features={n: cfg["features"]["params"].get(n, {})
-                                      for n in cfg["features"]["names"]}, source=source):
+                            features=features, source=source):
         warnings.warn(w, UserWarning, stacklevel=2)
     return db
 
