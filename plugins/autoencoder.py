@@ -11,7 +11,8 @@ afterwards, so the same ``random_state`` and ``n_threads`` on the same machine g
 same features, and the caller's torch settings are untouched.
 
 The trained weights save and load with ``torch.save`` / ``torch.load(weights_only=True)``
-(:meth:`AutoencoderFeatures.save_weights`, :meth:`AutoencoderFeatures.load_weights`).
+(:meth:`AutoencoderFeatures.save_weights`, :meth:`AutoencoderFeatures.load_weights`), and
+the feature-space cache stores them as numpy arrays (:meth:`AutoencoderFeatures.get_state`).
 """
 
 from __future__ import annotations
@@ -203,6 +204,35 @@ class AutoencoderFeatures(FeatureExtractor):
         with torch.no_grad():
             y = self.decoder_(z) + torch.from_numpy(self.mean_)[None]
         return (y.clamp(0, 1) * 255).round().byte().permute(0, 2, 3, 1).numpy()
+
+    # --- state as arrays (the feature-space cache) ---------------------------------------
+    def get_state(self) -> dict | None:
+        """The trained networks as numpy arrays (``encoder.<param>``, ``decoder.<param>``),
+        the mean image, the image shape and the loss curve, for the feature-space cache
+        (:mod:`toolkit.features.state`); None before ``fit``."""
+        if not self.__sklearn_is_fitted__():
+            return None
+        state = {"mean_": np.asarray(self.mean_), "image_shape_": tuple(self.image_shape_),
+                 "loss_curve_": [float(v) for v in self.loss_curve_]}
+        for part, net in (("encoder", self.encoder_), ("decoder", self.decoder_)):
+            for k, v in net.state_dict().items():
+                state[f"{part}.{k}"] = v.detach().cpu().numpy().copy()
+        return state
+
+    def set_state(self, state: dict) -> "AutoencoderFeatures":
+        """Rebuild the networks of this fresh instance from what :meth:`get_state` gave."""
+        torch = _import_torch()
+        self.encoder_, self.decoder_ = build_networks(int(self.n_components), self.channels,
+                                                      int(self.image_size))
+        for part, net in (("encoder", self.encoder_), ("decoder", self.decoder_)):
+            weights = {k[len(part) + 1:]: torch.from_numpy(np.array(v))
+                       for k, v in state.items() if k.startswith(part + ".")}
+            net.load_state_dict(weights)  # strict: a missing or extra tensor raises
+            net.eval()
+        self.mean_ = np.asarray(state["mean_"], np.float32).copy()
+        self.image_shape_ = tuple(int(v) for v in state["image_shape_"])
+        self.loss_curve_ = [float(v) for v in state.get("loss_curve_", [])]
+        return self
 
     # --- weights ----------------------------------------------------------------------
     def save_weights(self, path) -> None:

@@ -4,6 +4,7 @@ and the errors a user can get from fit_feature_space."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import pickle
 import warnings
 
@@ -227,13 +228,13 @@ def test_a_changed_input_is_a_cache_miss(db, tmp_path, monkeypatch, change):
     again = fit_feature_space(target, "pca", kwargs["params"], exclude_os=kwargs["exclude_os"],
                               cache_dir=tmp_path)
     assert not again.cache_hit
-    assert len(list(tmp_path.glob("pca-*.pkl"))) == 2
+    assert len(list(tmp_path.glob("pca-*.npz"))) == 2
 
 
 def test_a_corrupted_cache_file_warns_and_refits(db, tmp_path):
     first = fit_feature_space(db, "pca", cache_dir=tmp_path)
-    (path,) = tmp_path.glob("pca-*.pkl")
-    path.write_bytes(b"not a pickle at all")
+    (path,) = tmp_path.glob("pca-*.npz")
+    path.write_bytes(b"not an npz archive at all")
     with pytest.warns(RuntimeWarning, match="ignoring unreadable feature-space cache file"):
         again = fit_feature_space(db, "pca", cache_dir=tmp_path)
     assert not again.cache_hit
@@ -243,16 +244,21 @@ def test_a_corrupted_cache_file_warns_and_refits(db, tmp_path):
 
 def test_a_cache_file_for_another_key_is_not_trusted(db, tmp_path):
     fit_feature_space(db, "pca", cache_dir=tmp_path)
-    (path,) = tmp_path.glob("pca-*.pkl")
-    key, space = pickle.loads(path.read_bytes())
-    path.write_bytes(pickle.dumps(("0" * 64, space)))
-    with pytest.warns(RuntimeWarning, match="key or type mismatch"):
+    (path,) = tmp_path.glob("pca-*.npz")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(arrays["meta"].tobytes())
+    meta["key"] = "0" * 64
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.warns(RuntimeWarning, match="key or format mismatch"):
         assert not fit_feature_space(db, "pca", cache_dir=tmp_path).cache_hit
 
 
 def test_cache_writes_leave_no_temporary_files(db, tmp_path):
     fit_feature_space(db, "pca", cache_dir=tmp_path)
-    assert [p.name for p in tmp_path.iterdir() if not p.name.endswith(".pkl")] == []
+    assert [p.name for p in tmp_path.iterdir() if not p.name.endswith(".npz")] == []
 
 
 def test_default_cache_dir_is_under_toolkit_cache(db, tmp_path, monkeypatch):

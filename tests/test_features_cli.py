@@ -25,7 +25,7 @@ def test_fit_reports_each_space_then_reuses_the_cache(db_path, tmp_path, capsys)
     assert "held out: seq" in out  # the default split holds one of five sequences out
     assert "pca          d=14  train 160 / held out 40 samples  fitted in" in out
     assert "lle          d=14  train 160 / held out 40 samples  fitted in" in out
-    assert len(list(cache.glob("*.pkl"))) == 2
+    assert len(list(cache.glob("*.npz"))) == 2
     assert main(args) == 0
     out = capsys.readouterr().out
     assert out.count("cached (fitted in") == 2

@@ -179,6 +179,38 @@ class FeatureExtractor(TransformerMixin, BaseEstimator):
                 "get_feature_names_out to name its output columns")
         return np.asarray([f"{self.name}{i}" for i in range(int(n))], dtype=object)
 
+    # --- fitted state as arrays and JSON (the feature-space cache) ----------------------
+    def get_state(self) -> dict | None:
+        """The fitted state as numpy arrays and JSON values, for the feature-space cache.
+
+        This generic version returns every instance attribute that is not a
+        hyperparameter (``image_shape_`` and the attributes ``_fit`` set), or None when one
+        of them is neither an array of numbers nor a JSON value (a fitted third-party
+        object, a network): then a cached space refits the extractor before an
+        out-of-sample transform. Override it together with :meth:`set_state` to store such
+        state as arrays (see :mod:`toolkit.features.state`). Nothing stored is ever
+        unpickled.
+
+        Returns
+        -------
+        dict of str to (ndarray or JSON value), or None
+        """
+        from toolkit.features.state import generic_state
+
+        return generic_state(self) if self.__sklearn_is_fitted__() else None
+
+    def set_state(self, state: dict):
+        """Make this fresh instance (built from the hyperparameters) fitted from what
+        :meth:`get_state` returned; returns ``self``."""
+        for k, v in state.items():
+            if not k.isidentifier() or k.startswith("__") or k in self.get_params(deep=False):
+                raise ValueError(f"{type(self).__name__}: state name {k!r} is not a fitted "
+                                 "attribute")
+            setattr(self, k, v)
+        if not self.__sklearn_is_fitted__():
+            raise ValueError(f"{type(self).__name__}: the stored state has no image_shape_")
+        return self
+
     # --- for subclasses ---------------------------------------------------------------
     def _fit(self, images):  # pragma: no cover - abstract
         raise NotImplementedError(f"{type(self).__name__} must implement _fit(images)")

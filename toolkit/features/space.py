@@ -5,6 +5,14 @@ every sample (held-out test sequences out of sample), joins the mouth geometry a
 the result so that the median distance between consecutive recorded frames is 1 (SYSTEM.md
 section 3). The result, a :class:`FeatureSpace`, is cached on disk.
 
+The cache (``$TOOLKIT_CACHE/features/<name>-<key>.npz``) holds numbers and text only: the
+features, the training mask, the scaling, the key and the parameters as JSON, and the
+extractor's fitted state where it declares one as arrays and JSON values
+(:mod:`toolkit.features.state`). It is read with ``numpy.load(allow_pickle=False)``, so a
+file someone else planted in a shared cache folder can at worst be refused: nothing in it is
+unpickled or run. A file that is not a valid cache entry (a pickle, another key, arrays of
+the wrong shape) is ignored with a warning and the space is fitted again.
+
 The join of extractor output and geometry (a decision SYSTEM.md leaves open): the extractor
 block and the geometry block are *each* scaled to a median consecutive step of 1, then
 concatenated, and the whole vector is rescaled to a median step of 1. So neither block can
@@ -18,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-import pickle
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -30,6 +37,13 @@ import toolkit
 import toolkit.features  # this stage's package, whose source is part of the cache key
 from toolkit.cache import cache_dir, source_fingerprint
 from toolkit.errors import ConfigError, ToolkitError
+from toolkit.features.state import (
+    dumps,
+    extractor_state,
+    join_state,
+    restore_extractor,
+    split_state,
+)
 from toolkit.files import atomic_path
 from toolkit.progress import progress as bar
 from toolkit.registry import get_feature_extractor
@@ -38,7 +52,7 @@ __all__ = ["FeatureSpace", "code_fingerprint", "consecutive_pairs", "fit_and_tra
            "fit_feature_space", "median_step", "CACHE_FORMAT"]
 
 #: Bumped whenever the cached file layout or the scaling rule changes (part of the key).
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 
 # --------------------------------------------------------------------------------------
 # scaling to natural frame steps
@@ -116,8 +130,11 @@ class FeatureSpace:
         Time of the fit and transform when the space was first computed.
     cache_hit : bool
         True when this object came from the on-disk cache.
-    extractor : FeatureExtractor
-        The fitted extractor (needed by :meth:`transform`).
+    extractor : FeatureExtractor or None
+        The fitted extractor (needed by :meth:`transform`). None on a space read from the
+        cache whose plugin declares no array state (``get_state()`` returned None): the
+        first :meth:`transform` (or :meth:`fitted_extractor`) then refits it on the same
+        training images.
     db_hash : str
         ``content_hash`` of the database it was fitted on.
     exclude_os : tuple of int
@@ -140,6 +157,7 @@ class FeatureSpace:
     exclude_os: tuple = ()
     cache_hit: bool = False
     cache_path: str | None = None
+    _refit: object = field(default=None, repr=False)
 
     @property
     def dim(self) -> int:
@@ -186,7 +204,27 @@ class FeatureSpace:
         -------
         features : ndarray of shape (n, d), float64
         """
-        return self.scale(self.extractor.transform(images), geometry)
+        return self.scale(self.fitted_extractor().transform(images), geometry)
+
+    def fitted_extractor(self):
+        """The fitted extractor; on a cached space without a stored state it is refitted on
+        the space's training images first (once), with a warning if the refit does not
+        reproduce the cached training features.
+
+        Raises
+        ------
+        ToolkitError
+            When there is no extractor and nothing to refit it from.
+        """
+        if self.extractor is None:
+            if self._refit is None:
+                raise ToolkitError(
+                    f"feature space {self.name!r} has no fitted extractor (its plugin stores "
+                    "no array state and the space was not read by fit_feature_space); call "
+                    "fit_feature_space(db, ..., refit=True) to fit it again")
+            self.extractor = self._refit(self)
+            self._refit = None
+        return self.extractor
 
 
 # --------------------------------------------------------------------------------------
@@ -222,19 +260,124 @@ def _default_cache_dir() -> Path:
     return cache_dir("features")
 
 
-def _load_cached(path: Path, key: str):
+#: ``schema`` of a cached feature-space file.
+CACHE_SCHEMA = "toolkit.featurespace"
+
+
+def _cache_meta(key: str, space: "FeatureSpace", state_json) -> bytes:
+    return dumps({
+        "schema": CACHE_SCHEMA, "format": CACHE_FORMAT, "key": key, "name": space.name,
+        "params": json.loads(_jsonable(space.params)), "plugin_version": space.plugin_version,
+        "db_hash": space.db_hash, "exclude_os": [int(o) for o in space.exclude_os],
+        "column_names": list(space.column_names),
+        "scale_extractor": float(space.scale_extractor),
+        "scale_geometry": float(space.scale_geometry), "scale_total": float(space.scale_total),
+        "fit_seconds": float(space.fit_seconds), "state": state_json,
+    })
+
+
+def _save_cached(path: Path, key: str, space: "FeatureSpace") -> None:
+    """Write ``space`` as arrays and JSON (``numpy.savez``; no pickled object anywhere)."""
+    try:
+        state = extractor_state(space.extractor)
+    except Exception as e:  # noqa: BLE001 - a plugin's get_state bug costs a refit, no more
+        warnings.warn(f"feature space {space.name!r}: its extractor's state is not stored "
+                      f"({type(e).__name__}: {e}); a cached copy refits it for transform",
+                      RuntimeWarning, stacklevel=3)
+        state = None
+    arrays, state_json = split_state(state) if state is not None else ({}, None)
+    meta = _cache_meta(key, space, state_json)
+    with atomic_path(path, suffix=".npz.tmp") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, features=np.asarray(space.features, np.float64),
+                     train_mask=np.asarray(space.train_mask, bool),
+                     meta=np.frombuffer(meta, np.uint8), **arrays)
+
+
+class _Refit:
+    """Fits the extractor of a cached space again on its training images, on demand."""
+
+    def __init__(self, cls, params, db, train_idx):
+        self.cls, self.params, self.db, self.train_idx = cls, params, db, train_idx
+
+    def __call__(self, space: "FeatureSpace"):
+        extractor = self.cls(**self.params)
+        idx = self.train_idx
+        e_train = fit_and_transform(extractor, self.db.images[idx])
+        again = space.scale(e_train, self.db.geometry[idx])
+        off = float(np.max(np.abs(again - space.features[idx]))) if len(idx) else 0.0
+        if not off <= 1e-6:
+            warnings.warn(f"feature space {space.name!r}: the extractor refitted for transform "
+                          f"places the training images up to {off:.3g} natural frame steps "
+                          "from the cached features (the plugin is not deterministic); "
+                          "pass refit=True to fit the space again", RuntimeWarning,
+                          stacklevel=3)
+        return extractor
+
+
+def _check(cond: bool, what: str) -> None:
+    if not cond:
+        raise ValueError(what)
+
+
+def _load_cached(path: Path, key: str, *, cls, params: dict, db, train: np.ndarray,
+                 **facts):
+    """The cached space at ``path`` for ``key``, or None (with a warning when a file is
+    there but is not a valid cache entry). Only arrays and JSON are read."""
+    legacy = path.with_suffix(".pkl")
+    if legacy.exists():
+        warnings.warn(f"ignoring {legacy}: feature-space cache files in the old pickle format "
+                      "are never loaded (unpickling a file can run code); delete it",
+                      RuntimeWarning, stacklevel=3)
     if not path.exists():
         return None
+    n = len(db)
     try:
         with open(path, "rb") as f:
-            stored_key, space = pickle.load(f)
-        if stored_key != key or not isinstance(space, FeatureSpace):
-            raise ValueError("key or type mismatch")
-        return space
+            head = f.read(4)
+        # numpy would read a pickle or a lone .npy too; only a zip archive is a cache entry
+        _check(head == b"PK\x03\x04",
+               "a pickle, never loaded" if head[:1] == b"\x80" else "not an .npz archive")
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"features", "train_mask", "meta"} - set(z.files)
+            _check(not missing, f"missing arrays {sorted(missing)}")
+            raw = z["meta"]
+            _check(raw.dtype == np.uint8 and raw.ndim == 1, "meta is not JSON bytes")
+            meta = json.loads(raw.tobytes().decode("utf-8"))
+            _check(isinstance(meta, dict) and meta.get("schema") == CACHE_SCHEMA
+                   and meta.get("format") == CACHE_FORMAT and meta.get("key") == key,
+                   "key or format mismatch")
+            features, mask = z["features"], z["train_mask"]
+            state_arrays = {k: z[k] for k in z.files if k.startswith("state.")}
+        _check(features.dtype == np.float64 and features.ndim == 2 and len(features) == n
+               and features.shape[1] >= 2 and bool(np.all(np.isfinite(features))),
+               f"features must be {n} rows of finite float64, got {features.dtype} "
+               f"{features.shape}")
+        _check(mask.dtype == bool and np.array_equal(mask, train),
+               "the training mask differs from the key's held-out sequences")
+        names = meta.get("column_names")
+        _check(isinstance(names, list) and len(names) == features.shape[1]
+               and all(isinstance(c, str) for c in names), "bad column_names")
+        scales = [meta.get(k) for k in ("scale_extractor", "scale_geometry", "scale_total")]
+        _check(all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+                   and np.isfinite(v) for v in scales), f"bad scales {scales}")
+        fit_seconds = meta.get("fit_seconds")
+        _check(isinstance(fit_seconds, (int, float)), "bad fit_seconds")
+        extractor = None
+        if meta.get("state") is not None:
+            state = join_state(state_arrays, meta["state"])
+            extractor = restore_extractor(cls, params, state)
     except Exception as e:  # noqa: BLE001 - a bad cache file must never stop a run
         warnings.warn(f"ignoring unreadable feature-space cache file {path} "
                       f"({type(e).__name__}: {e}); refitting", RuntimeWarning, stacklevel=3)
         return None
+    space = FeatureSpace(
+        features=features, column_names=names, train_mask=mask, scale_extractor=scales[0],
+        scale_geometry=scales[1], scale_total=scales[2], fit_seconds=float(fit_seconds),
+        extractor=extractor, params=params, cache_hit=True, cache_path=str(path), **facts)
+    if extractor is None:
+        space._refit = _Refit(cls, params, db, np.flatnonzero(train))
+    return space
 
 
 def fit_and_transform(extractor, images) -> np.ndarray:
@@ -361,11 +504,11 @@ def fit_feature_space(db, name, params: dict | None = None, *, exclude_os=(),
     path = None
     if use_cache:
         folder = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
-        path = folder / f"{name}-{key[:24]}.pkl"
-        space = None if refit else _load_cached(path, key)
+        path = folder / f"{name}-{key[:24]}.npz"
+        space = None if refit else _load_cached(
+            path, key, cls=cls, params=full_params, db=db, train=train, name=name,
+            plugin_version=version, db_hash=db.content_hash, exclude_os=exclude)
         if space is not None:
-            space.cache_hit = True
-            space.cache_path = str(path)
             return space
 
     stages = bar(total=2, desc=f"features {name}: fit", show=progress, unit="stage")
@@ -408,7 +551,5 @@ def fit_feature_space(db, name, params: dict | None = None, *, exclude_os=(),
     )
     if path is not None:
         space.cache_path = str(path)
-        with atomic_path(path, suffix=".pkl.tmp") as tmp:
-            with open(tmp, "wb") as f:
-                pickle.dump((key, space), f, protocol=pickle.HIGHEST_PROTOCOL)
+        _save_cached(path, key, space)
     return space

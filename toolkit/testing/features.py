@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import json
 import pickle
 import tempfile
 import unittest
@@ -33,6 +34,7 @@ from sklearn.exceptions import NotFittedError
 
 from toolkit import FEATURES_GROUP
 from toolkit.features import consecutive_pairs, fit_and_transform, fit_feature_space
+from toolkit.features.state import extractor_state, join_state, restore_extractor, split_state
 from toolkit.registry import discover
 from toolkit.testing._common import (
     heavy_imports_of,
@@ -209,14 +211,37 @@ def check_same_seed_same_output(extractor):
 
 
 def check_pickle_round_trip(extractor):
-    # Guarantees: a fitted extractor survives pickle (the feature-space cache stores it):
-    # the copy has the same parameters and gives the same features.
+    # Guarantees: a fitted extractor survives pickle in memory (parallel workers receive
+    # it so): the copy has the same parameters and gives the same features. (Files are
+    # never unpickled: the cache stores the state of check_state_round_trip.)
     images = make_check_images()
     ext = _clone(extractor).fit(images[:60])
     copy = pickle.loads(pickle.dumps(ext, protocol=pickle.HIGHEST_PROTOCOL))
     assert copy.get_params() == ext.get_params()
     np.testing.assert_allclose(copy.transform(images[60:]), ext.transform(images[60:]),
                                rtol=1e-9, atol=1e-12, err_msg="pickled copy differs")
+
+
+def check_state_round_trip(extractor):
+    # Guarantees: where the extractor declares its fitted state as arrays and JSON values
+    # (get_state(), toolkit.features.state), that state survives the way the feature-space
+    # cache stores it (arrays as they are, the rest through JSON text) and set_state() on
+    # a fresh instance gives an extractor that maps new images as the fitted one does. An
+    # extractor whose get_state() returns None is skipped: a cached space refits it.
+    images = make_check_images()
+    ext = _clone(extractor).fit(images[:60])
+    state = extractor_state(ext)
+    if state is None:
+        raise unittest.SkipTest(f"{type(ext).__qualname__} declares no array state "
+                                "(get_state() is None); a cached space refits it")
+    arrays, rest = split_state(state)
+    assert all(a.dtype != object for a in arrays.values()), "object arrays in the state"
+    rest = json.loads(json.dumps(rest, allow_nan=False))
+    copy = restore_extractor(type(ext), ext.get_params(deep=False), join_state(arrays, rest))
+    assert copy.get_params() == ext.get_params()
+    np.testing.assert_allclose(copy.transform(images[60:]), ext.transform(images[60:]),
+                               rtol=1e-9, atol=1e-12,
+                               err_msg="the extractor restored from its state differs")
 
 
 def check_transform_new_images(extractor):
@@ -293,9 +318,9 @@ def check_fit_feature_space(extractor):
     # training sequences of a small database, maps the held-out sequence out of sample and
     # scales the result. The space has one row of n_components + 2 finite, scaled numbers
     # per sample; the training rows (from the fit) agree with the out-of-sample map of the
-    # same images to within a natural frame step; its cached copy (a pickle) is read back
-    # with the same features, and the cached extractor maps new images as the fresh one
-    # does.
+    # same images to within a natural frame step; its cached copy (arrays and JSON) is read
+    # back with the same features, and the cached extractor (restored from its state, or
+    # refitted) maps new images as the fresh one does.
     db = random_database(n_sequences=4, frames=40, size=16, seed=3)
     held_out = (3,)
     with tempfile.TemporaryDirectory(prefix="toolkit-check-") as folder:
@@ -348,6 +373,7 @@ CHECKS = (
     check_finite_output,
     check_same_seed_same_output,
     check_pickle_round_trip,
+    check_state_round_trip,
     check_transform_new_images,
     check_rejects_bad_images,
     check_fit_does_not_modify_input,
