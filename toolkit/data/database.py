@@ -57,10 +57,14 @@ Writes go to a temporary file beside the target and are renamed into place.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
+import os
 import re
+import socket
+import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -72,12 +76,14 @@ from toolkit.data.alignment import Alignment
 from toolkit.data.landmarks import MOUTH_POINTS, N_MOUTH
 from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import DatabaseError
-from toolkit.files import atomic_path
+from toolkit.files import open_mode
 
 SCHEMA = "toolkit.mouthdb"
 SCHEMA_VERSION = 2
 #: Schema versions this toolkit reads.
 READS_VERSIONS = (1, 2)
+#: Images per block when a database is hashed, copied or written piecewise.
+HASH_BLOCK = 1024
 REQUIRED = ("images", "os", "fn", "phone", "geometry", "sequences/name", "sequences/text")
 GEOMETRY_NAMES = ("mouth_height", "mouth_width")
 
@@ -254,7 +260,10 @@ class Database:
         for a in (self.os, self.fn, self.phone, self.geometry):
             h.update(np.ascontiguousarray(a).tobytes())
         h.update(str(self.images.shape).encode())
-        h.update(np.ascontiguousarray(self.images).data)
+        # in blocks: the same digest as the whole array at once, and an HDF5 dataset
+        # (a database being written, :class:`DatabaseWriter`) is never read whole
+        for s in range(0, len(self.images), HASH_BLOCK):
+            h.update(np.ascontiguousarray(self.images[s:s + HASH_BLOCK]).data)
         return h.hexdigest()
 
     # --- checks ---------------------------------------------------------------------
@@ -366,62 +375,75 @@ class Database:
 
         self.validate()
         path = Path(path)
-        str_dt = h5py.string_dtype("utf-8")
-        with atomic_path(path, suffix=".h5.tmp") as tmp:
+        with _temporary_file(path) as tmp:
             with h5py.File(tmp, "w") as f:
-                f.attrs["schema"] = SCHEMA
-                f.attrs["schema_version"] = SCHEMA_VERSION
-                f.attrs["fps"] = self.fps
-                f.attrs["phone_inventory"] = json.dumps(list(self.inventory))
-                f.attrs["provenance"] = json.dumps(self.provenance, sort_keys=True)
-                f.attrs["content_hash"] = self.content_hash
                 chunk = (max(1, min(256, len(self))),) + self.image_shape
                 f.create_dataset("images", data=self.images, chunks=chunk,
                                  compression="gzip", compression_opts=1)
-                f.create_dataset("os", data=self.os)
-                f.create_dataset("fn", data=self.fn)
-                f.create_dataset("phone", data=self.phone)
-                g = f.create_dataset("geometry", data=self.geometry)
-                g.attrs["names"] = json.dumps(list(GEOMETRY_NAMES))
-                if self.articulation is not None:
-                    a = f.create_dataset("articulation",
-                                         data=np.asarray(self.articulation, np.float32))
-                    a.attrs["names"] = json.dumps(list(self.articulation_names))
-                if self.landmarks is not None:
-                    lm = f.create_dataset("landmarks", data=self.landmarks)
-                    lm.attrs["points"] = json.dumps(list(MOUTH_POINTS))
-                    lm.attrs["units"] = "pixels of the normalised mouth image (x, y)"
-                s = f.create_group("sequences")
-                s.create_dataset("name", data=np.array(self.sequence_names, dtype=object),
-                                 dtype=str_dt)
-                s.create_dataset("text", data=np.array(self.sequence_texts, dtype=object),
-                                 dtype=str_dt)
-                if self.segments is not None:
-                    al = f.create_group("alignment")
-                    al.create_dataset("os", data=np.asarray(self.segments["os"], np.int32))
-                    al.create_dataset("start", data=np.asarray(self.segments["start"], float))
-                    al.create_dataset("end", data=np.asarray(self.segments["end"], float))
-                    al.create_dataset("phone", data=np.asarray(self.segments["phone"], np.int16))
                 if self.background is not None:
-                    b = f.create_group("background")
-                    b.create_dataset("frames", data=self.background,
-                                     chunks=(1,) + self.background.shape[1:],
-                                     compression="gzip", compression_opts=1)
-                    m = b.create_dataset("mouth",
-                                         data=np.asarray(self.background_mouth, np.float32))
-                    m.attrs["names"] = json.dumps(["cx", "cy", "scale", "angle"])
-                if self.audio is not None:
-                    au = f.create_group("audio")
-                    au.attrs["rate"] = self.audio_rate
-                    au.create_dataset("samples", data=self.audio,
-                                      chunks=(max(1, min(1 << 16, len(self.audio))),))
-                    au.create_dataset("offsets", data=self.audio_offsets)
+                    f.create_group("background").create_dataset(
+                        "frames", data=self.background, chunks=(1,) + self.background.shape[1:],
+                        compression="gzip", compression_opts=1)
+                self._write_rest(f)
         self.path = str(path)
         return path
+
+    def _write_rest(self, f) -> None:
+        """Everything but ``/images`` and ``/background/frames`` (already in ``f``)."""
+        import h5py
+
+        str_dt = h5py.string_dtype("utf-8")
+        f.attrs["schema"] = SCHEMA
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["fps"] = self.fps
+        f.attrs["phone_inventory"] = json.dumps(list(self.inventory))
+        f.attrs["provenance"] = json.dumps(self.provenance, sort_keys=True)
+        f.attrs["content_hash"] = self.content_hash
+        f.create_dataset("os", data=self.os)
+        f.create_dataset("fn", data=self.fn)
+        f.create_dataset("phone", data=self.phone)
+        g = f.create_dataset("geometry", data=self.geometry)
+        g.attrs["names"] = json.dumps(list(GEOMETRY_NAMES))
+        if self.articulation is not None:
+            a = f.create_dataset("articulation", data=np.asarray(self.articulation, np.float32))
+            a.attrs["names"] = json.dumps(list(self.articulation_names))
+        if self.landmarks is not None:
+            lm = f.create_dataset("landmarks", data=self.landmarks)
+            lm.attrs["points"] = json.dumps(list(MOUTH_POINTS))
+            lm.attrs["units"] = "pixels of the normalised mouth image (x, y)"
+        s = f.create_group("sequences")
+        s.create_dataset("name", data=np.array(self.sequence_names, dtype=object), dtype=str_dt)
+        s.create_dataset("text", data=np.array(self.sequence_texts, dtype=object), dtype=str_dt)
+        if self.segments is not None:
+            al = f.create_group("alignment")
+            al.create_dataset("os", data=np.asarray(self.segments["os"], np.int32))
+            al.create_dataset("start", data=np.asarray(self.segments["start"], float))
+            al.create_dataset("end", data=np.asarray(self.segments["end"], float))
+            al.create_dataset("phone", data=np.asarray(self.segments["phone"], np.int16))
+        if self.background is not None:
+            m = f["background"].create_dataset(
+                "mouth", data=np.asarray(self.background_mouth, np.float32))
+            m.attrs["names"] = json.dumps(["cx", "cy", "scale", "angle"])
+        if self.audio is not None:
+            au = f.create_group("audio")
+            au.attrs["rate"] = self.audio_rate
+            au.create_dataset("samples", data=self.audio,
+                              chunks=(max(1, min(1 << 16, len(self.audio))),))
+            au.create_dataset("offsets", data=self.audio_offsets)
 
     @classmethod
     def load(cls, path) -> "Database":
         """Read and check a database file; errors name the file and what is wrong."""
+        with cls.opened(path, lazy=False) as db:
+            return db
+
+    @classmethod
+    @contextlib.contextmanager
+    def opened(cls, path, lazy: bool = True):
+        """The database at ``path`` with the file held open: with ``lazy``, ``images`` and
+        ``background`` are its h5py datasets, read only where sliced, so a large database
+        is never in memory whole (ingest ``--append`` copies it so). Same checks and errors
+        as :meth:`load`; the datasets are unusable after the ``with`` block."""
         import h5py
 
         path = Path(path)
@@ -431,22 +453,27 @@ class Database:
         if not h5py.is_hdf5(path):
             raise DatabaseError(f"{path}: not an HDF5 file, so not a toolkit mouth database")
         try:
-            with h5py.File(path, "r") as f:
-                return cls._read(f, path)
+            f = h5py.File(path, "r")
         except PermissionError as e:
             raise DatabaseError(f"{path}: cannot read the database file: {e.strerror}") from None
         except OSError as e:
-            # h5py reports a file cut short, or the holes of a partial copy, as OSError
-            raise DatabaseError(
-                f"{path}: the database file is truncated or damaged ({_h5_reason(e)}); copy "
-                "it again or rebuild it"
-            ) from None
-        except (ValueError, TypeError) as e:
-            raise DatabaseError(f"{path}: malformed database: {e}") from None
+            raise DatabaseError(_damaged(path, e)) from None
+        with f:
+            try:
+                db = cls._read(f, path, lazy=lazy)
+            except OSError as e:
+                # h5py reports a file cut short, or the holes of a partial copy, as OSError
+                raise DatabaseError(_damaged(path, e)) from None
+            except (ValueError, TypeError) as e:
+                raise DatabaseError(f"{path}: malformed database: {e}") from None
+            yield db
 
     @classmethod
-    def _read(cls, f, path) -> "Database":
-        """The database in the open HDF5 file ``f``, checked (see :meth:`load`)."""
+    def _read(cls, f, path, lazy: bool = False) -> "Database":
+        """The database in the open HDF5 file ``f``, checked (see :meth:`load`).
+
+        ``lazy``: ``images`` and ``background`` are the file's h5py datasets, read only
+        where sliced (the file must stay open while the database is used)."""
         schema = f.attrs.get("schema")
         if schema != SCHEMA:
             raise DatabaseError(
@@ -475,7 +502,7 @@ class Database:
             segments = {k: f["alignment"][k][()] for k in ("os", "start", "end", "phone")}
         bg = bgm = None
         if "background" in f:
-            bg = f["background/frames"][()]
+            bg = f["background/frames"] if lazy else f["background/frames"][()]
             bgm = f["background/mouth"][()]
         audio = offsets = rate = None
         if "audio" in f:
@@ -490,7 +517,7 @@ class Database:
         names = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/name"][()]]
         texts = [x.decode() if isinstance(x, bytes) else str(x) for x in f["sequences/text"][()]]
         return cls(
-            images=f["images"][()], os=f["os"][()], fn=f["fn"][()],
+            images=f["images"] if lazy else f["images"][()], os=f["os"][()], fn=f["fn"][()],
             phone=f["phone"][()], geometry=f["geometry"][()],
             fps=float(f.attrs["fps"]),
             inventory=tuple(json.loads(f.attrs["phone_inventory"])),
@@ -500,6 +527,11 @@ class Database:
             background=bg, background_mouth=bgm, segments=segments, landmarks=landmarks,
             audio=audio, audio_offsets=offsets, audio_rate=rate, path=str(path),
         )
+
+
+def _damaged(path, e: OSError) -> str:
+    return (f"{path}: the database file is truncated or damaged ({_h5_reason(e)}); copy it "
+            "again or rebuild it")
 
 
 def _h5_reason(e: OSError) -> str:
@@ -514,3 +546,296 @@ def _h5_reason(e: OSError) -> str:
 def load_database(path) -> Database:
     """Read and check the mouth database at ``path``."""
     return Database.load(path)
+
+
+# --------------------------------------------------------------------------------------
+# Writing: a temporary file beside the target, renamed at the end; stale ones cleaned up
+
+#: A database being written is ``.<name>.<host>-<pid>.<random>.h5.tmp`` beside it.
+_TMP = re.compile(r"^\.(?P<name>.+)\.(?P<host>[^.]*)-(?P<pid>\d+)\.[A-Za-z0-9_]+\.h5\.tmp$")
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname())[:40] or "host"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process
+    return True
+
+
+def stale_temporaries(path) -> list:
+    """Temporary files of earlier writes of ``path`` whose writer is gone: written on this
+    host by a process that no longer runs (killed, or the machine lost power). A write
+    still running, or one from another host, is left alone."""
+    path = Path(path)
+    out = []
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return out
+    for p in entries:
+        m = _TMP.match(p.name)
+        if m and m["name"] == path.name and m["host"] == _host() and \
+                not _alive(int(m["pid"])):
+            out.append(p)
+    return sorted(out)
+
+
+def remove_stale_temporaries(path) -> list:
+    """Delete :func:`stale_temporaries` of ``path``; returns what was deleted."""
+    gone = []
+    for p in stale_temporaries(path):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            gone.append(p)
+    return gone
+
+
+def _fsync(path, directory: bool = False) -> None:
+    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        if directory:
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError:
+        if not directory:
+            raise
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def _temporary_file(path: Path):
+    """Yield a temporary path beside ``path`` (named for :func:`stale_temporaries`); on
+    success it gets ``path``'s mode (:func:`toolkit.files.open_mode`), is flushed to disk
+    and renamed onto ``path``, and the folder is flushed. On an exception it is removed
+    and ``path`` is left exactly as it was; a killed process leaves it for the next
+    write's cleanup."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_host()}-{os.getpid()}.",
+                               suffix=".h5.tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.chmod(tmp, open_mode(path))
+        _fsync(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+    _fsync(path.parent, directory=True)
+
+
+class DatabaseWriter:
+    """Write a mouth database piece by piece, so that memory stays bounded.
+
+    Images and background frames go straight into resizable, chunked HDF5 datasets of a
+    temporary file beside ``path`` (see :func:`_temporary_file`); the small per-sample
+    arrays (``os``, ``fn``, ``phone``, ``geometry``, ``landmarks``, ``articulation``: under
+    200 bytes a sample) are kept until :meth:`finish`, which checks everything as
+    :meth:`Database.validate` does, writes the rest, flushes the file and renames it onto
+    ``path``. Until then ``path`` is untouched; :meth:`abort` (or leaving the ``with`` block
+    by an exception) removes the temporary file, and one left by a killed process is
+    removed by the next write of ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+    image_shape : tuple of int
+        ``(h, w, 3)`` of the mouth images.
+    landmarks : bool
+        Whether the database stores mouth landmarks (every :meth:`add_samples` then
+        passes them, NaN where unknown).
+    articulation : int
+        Number of articulation parameters stored per sample (0: none).
+    chunk : int
+        Images per HDF5 chunk.
+    """
+
+    def __init__(self, path, image_shape, *, landmarks: bool = False, articulation: int = 0,
+                 chunk: int = 256):
+        import h5py
+
+        self.path = Path(path)
+        self.image_shape = tuple(int(v) for v in image_shape)
+        if len(self.image_shape) != 3 or self.image_shape[2] != 3:
+            raise DatabaseError(f"{self.path}: images must be (h, w, 3), got {image_shape}")
+        self._landmarks, self._art = bool(landmarks), int(articulation)
+        self._ctx = _temporary_file(self.path)
+        self.tmp = self._ctx.__enter__()
+        self._done = False
+        try:
+            self._f = h5py.File(self.tmp, "w")
+            self._images = self._f.create_dataset(
+                "images", shape=(0,) + self.image_shape, maxshape=(None,) + self.image_shape,
+                dtype=np.uint8, chunks=(max(1, int(chunk)),) + self.image_shape,
+                compression="gzip", compression_opts=1)
+        except BaseException:
+            self.abort()
+            raise
+        self._bg = None
+        self._small = {k: [] for k in ("os", "fn", "phone", "geometry", "landmarks",
+                                       "articulation", "background_mouth")}
+
+    # --- adding ---------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self._images.shape[0])
+
+    @property
+    def has_landmarks(self) -> bool:
+        """Whether every :meth:`add_samples` passes mouth landmarks."""
+        return self._landmarks
+
+    @property
+    def n_background(self) -> int:
+        return 0 if self._bg is None else int(self._bg.shape[0])
+
+    @property
+    def background_shape(self):
+        """``(H, W, 3)`` of the background frames written so far, or None."""
+        return None if self._bg is None else tuple(self._bg.shape[1:])
+
+    def add_samples(self, images, os, fn, phone, geometry, landmarks=None,
+                    articulation=None) -> None:
+        """Append samples: ``images`` (k, h, w, 3) uint8 and their per-sample values."""
+        images = np.asarray(images)
+        k = len(images)
+        if images.dtype != np.uint8 or images.shape[1:] != self.image_shape:
+            raise DatabaseError(f"{self.path}: images must be uint8 {('k',) + self.image_shape}"
+                                f", got {images.dtype} {images.shape}")
+        parts = {"os": (os, np.int32, ()), "fn": (fn, np.int32, ()),
+                 "phone": (phone, np.int16, ()), "geometry": (geometry, np.float32, (2,))}
+        if self._landmarks:
+            parts["landmarks"] = (landmarks, np.float32, (N_MOUTH, 2))
+        if self._art:
+            parts["articulation"] = (articulation, np.float32, (self._art,))
+        for key, (v, dtype, tail) in parts.items():
+            if v is None:
+                raise DatabaseError(f"{self.path}: add_samples needs {key}")
+            v = np.asarray(v, dtype)
+            if v.shape != (k,) + tail:
+                raise DatabaseError(f"{self.path}: {key} of {k} samples must have shape "
+                                    f"{(k,) + tail}, got {v.shape}")
+            self._small[key].append(v)
+        n = len(self)
+        self._images.resize(n + k, axis=0)
+        self._images[n:] = images
+
+    def add_background(self, frames, mouth) -> None:
+        """Append background frames (m, H, W, 3) uint8 and their mouth poses (m, 4)."""
+        frames = np.asarray(frames)
+        mouth = np.asarray(mouth, np.float32)
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or \
+                mouth.shape != (len(frames), 4):
+            raise DatabaseError(f"{self.path}: background frames must be uint8 (m, H, W, 3) "
+                                f"with (m, 4) poses, got {frames.dtype} {frames.shape} and "
+                                f"{mouth.shape}")
+        if self._bg is None:
+            shape = frames.shape[1:]
+            self._bg = self._f.create_group("background").create_dataset(
+                "frames", shape=(0,) + shape, maxshape=(None,) + shape, dtype=np.uint8,
+                chunks=(1,) + shape, compression="gzip", compression_opts=1)
+        elif frames.shape[1:] != self._bg.shape[1:]:
+            raise DatabaseError(f"{self.path}: background frames of shape {frames.shape[1:]} "
+                                f"after frames of shape {self._bg.shape[1:]}")
+        m = self.n_background
+        self._bg.resize(m + len(frames), axis=0)
+        self._bg[m:] = frames
+        self._small["background_mouth"].append(mouth)
+
+    def images(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Images ``start:stop`` written so far, read back from the file."""
+        return self._images[start:stop]
+
+    def set_geometry(self, start: int, geometry) -> None:
+        """Overwrite the geometry of samples ``start:start + len(geometry)`` (measured from
+        the images after they were written)."""
+        g = self._joined("geometry", (0, 2))
+        geometry = np.asarray(geometry, np.float32)
+        if geometry.ndim != 2 or geometry.shape[1] != 2 or start < 0 or \
+                start + len(geometry) > len(g):
+            raise DatabaseError(f"{self.path}: geometry {geometry.shape} at {start} does not "
+                                f"fit {len(g)} samples")
+        g[start:start + len(geometry)] = geometry
+        self._small["geometry"] = [g]
+
+    def _joined(self, key, tail, dtype=np.float32):
+        parts = self._small[key]
+        return np.concatenate(parts) if parts else np.zeros((0,) + tuple(tail), dtype)
+
+    # --- finishing ------------------------------------------------------------------
+    def finish(self, *, fps, inventory=DEFAULT_INVENTORY, sequence_names=(), sequence_texts=(),
+               provenance=None, segments=None, articulation_names=(), audio=None,
+               audio_offsets=None, audio_rate=None) -> "Database":
+        """Check and write the rest, then rename the file onto ``path``.
+
+        Returns
+        -------
+        Database
+            Its small arrays; ``images`` and ``background`` are the h5py datasets of the
+            file, now closed: load the database to use them.
+
+        Raises
+        ------
+        DatabaseError
+            As :meth:`Database.validate` (nothing is renamed then; the temporary file is
+            removed).
+        """
+        if self._done:
+            raise DatabaseError(f"{self.path}: this writer has finished already")
+        try:
+            db = Database(
+                images=self._images, os=self._joined("os", (), np.int32),
+                fn=self._joined("fn", (), np.int32), phone=self._joined("phone", (), np.int16),
+                geometry=self._joined("geometry", (2,)), fps=fps, inventory=inventory,
+                sequence_names=list(sequence_names), sequence_texts=list(sequence_texts),
+                provenance=dict(provenance or {}),
+                articulation=self._joined("articulation", (self._art,)) if self._art else None,
+                articulation_names=tuple(articulation_names),
+                background=self._bg,
+                background_mouth=None if self._bg is None else
+                self._joined("background_mouth", (4,)),
+                segments=segments,
+                landmarks=self._joined("landmarks", (N_MOUTH, 2)) if self._landmarks else None,
+                audio=audio, audio_offsets=audio_offsets, audio_rate=audio_rate,
+                path=str(self.path),
+            )
+            db._write_rest(self._f)
+            self._f.close()
+            self._ctx.__exit__(None, None, None)
+        except BaseException as e:
+            self.abort(e)
+            raise
+        self._done = True
+        return db
+
+    def abort(self, error: BaseException | None = None) -> None:
+        """Remove the temporary file; ``path`` stays as it was."""
+        if self._done:
+            return
+        self._done = True
+        with contextlib.suppress(Exception):
+            self._f.close()
+        exc = error if error is not None else DatabaseError("aborted")
+        with contextlib.suppress(BaseException):
+            self._ctx.__exit__(type(exc), exc, None)
+
+    def __enter__(self) -> "DatabaseWriter":
+        return self
+
+    def __exit__(self, kind, value, tb) -> None:
+        if kind is not None or not self._done:
+            self.abort(value)

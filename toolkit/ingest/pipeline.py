@@ -25,6 +25,7 @@ animation could play; the aligner resamples to the 16 kHz it needs on its own.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import math
@@ -35,7 +36,7 @@ import numpy as np
 
 from toolkit import __version__
 from toolkit.data.alignment import read_alignment
-from toolkit.data.database import Database
+from toolkit.data.database import Database, DatabaseWriter
 from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.data.pose import to_normalised
 from toolkit.files import read_text
@@ -51,9 +52,10 @@ from toolkit.ingest.pose import (
     IOD_FRACTION,
     face_template,
     fit_poses,
-    image_geometry,
     lip_geometry,
+    measure_mouths,
     mouth_poses,
+    skin_model,
     smooth_poses,
     usable_background,
     warp_mouth,
@@ -155,6 +157,16 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         without pocketsphinx. The database file is untouched in every case.
     """
 
+    args = dict(locals())  # the parameters, passed on as they are
+    with contextlib.ExitStack() as stack:  # holds an appended-to database open
+        return _ingest(stack, **args)
+
+
+def _ingest(stack, video, alignment, db_path, *, landmarks=None, append: bool = False, size: int = 64,
+           tier: str | None = None, progress=None, min_confidence: float = MIN_CONFIDENCE,
+           smooth: float = 1.0, iod_fraction: float = IOD_FRACTION, max_gap: int = 5,
+           background: bool = True, background_size: int = 256, inventory=None,
+           text: str = "", transcript=None, audio=None, keep_audio: bool = True) -> dict:
     video, db_path = Path(video), Path(db_path)
     alignment = Path(alignment) if alignment is not None else None
     transcript = Path(transcript) if transcript is not None else None
@@ -177,7 +189,8 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         if not db_path.exists():
             raise IngestError(f"{db_path}: --append needs an existing database; there is no "
                               "such file (leave out --append to create it)")
-        old = Database.load(db_path)
+        # read lazily: its images and background are copied block by block, never whole
+        old = stack.enter_context(Database.opened(db_path, lazy=True))
         if old.image_shape != (size, size, 3):
             raise IngestError(
                 f"{db_path}: cannot append {size}x{size} mouth images to a database of "
@@ -228,26 +241,6 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
     ok, reasons, poses, res, mouth = _head_pose(fp, lm.path or video, size, iod_fraction,
                                                 smooth)
     usable = usable_background(ok, max_gap) if background else np.zeros(n, bool)
-
-    # --- cut the mouths, keep the background ---------------------------------------------
-    f_bg = min(1.0, background_size / max(info["width"], info["height"]))
-    crops, bg_frames = [], []
-    count = 0
-    import cv2
-
-    for i, img in enumerate(bar(iter_frames(video), total=n, desc="cutting mouths",
-                                show=progress, unit="frame")):
-        count += 1
-        if i >= n:
-            continue
-        if ok[i]:
-            crops.append(warp_mouth(img, poses[i], size))
-        if usable[i]:
-            if f_bg < 1.0:
-                img = cv2.resize(img, None, fx=f_bg, fy=f_bg, interpolation=cv2.INTER_AREA)
-            bg_frames.append(img)
-    _check_decoded(video, count, n)
-    images = np.stack(crops).astype(np.uint8)
     fn = np.flatnonzero(ok)
 
     lips20 = mouth_points(lm, ok)
@@ -259,23 +252,13 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
             if lm.source == "points-csv" else \
             "lip landmarks (outer contour 48-54 width, 51-57 height)"
     else:
-        geometry = image_geometry(images)
+        geometry = None  # measured from the crops once they are written
         geometry_source = "image (lip-colour and darkness segmentation, approximate)"
 
     labels = align.sample(fps, n)
     phone_all = np.array([inventory.index(p) for p in labels], np.int16)
 
-    bg = bg_mouth = None
-    if bg_frames:
-        bg = np.stack(bg_frames)
-        bg_mouth = poses[usable].copy()
-        if f_bg < 1.0:
-            # cv2.resize maps pixel centres by x' = (x + 0.5) f - 0.5.
-            bg_mouth[:, 0] = (bg_mouth[:, 0] + 0.5) * f_bg - 0.5
-            bg_mouth[:, 1] = (bg_mouth[:, 1] + 0.5) * f_bg - 0.5
-            bg_mouth[:, 2] *= f_bg
-
-    # --- assemble and write ------------------------------------------------------------
+    # --- provenance ------------------------------------------------------------------
     os_new = 0 if old is None else old.n_sequences
     failed = np.flatnonzero(~ok)
     why = Counter(reasons[i] for i in failed)
@@ -302,33 +285,39 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
                      "min_confidence": min_confidence, "max_gap": max_gap,
                      "mouth_in_face_frame": [mouth.real, mouth.imag]},
     }
-    new = {
-        "images": images, "os": np.full(len(fn), os_new), "fn": fn,
-        "phone": phone_all[fn], "geometry": geometry, "landmarks": lips20,
-    }
     seg = {"os": np.full(len(align), os_new), "start": align.starts, "end": align.ends,
            "phone": np.array([inventory.index(p) for p in align.phones])}
-    if old is None:
-        db = Database(
-            images=new["images"], os=new["os"], fn=new["fn"], phone=new["phone"],
-            geometry=new["geometry"], fps=fps, inventory=inventory, sequence_names=[name],
-            sequence_texts=[text],
-            provenance={"generator": "toolkit ingest", "toolkit_version": __version__,
-                        "synthetic": False, "sources": [entry]},
-            background=bg, background_mouth=bg_mouth, segments=seg, landmarks=lips20,
-            **({} if sound is None else
-               {"audio": sound, "audio_offsets": [0, len(sound)], "audio_rate": rate}),
-        )
-    else:
-        db = _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings,
-                     sound=None if sound is None else (sound, rate))
-    db.save(db_path)
+
+    # --- cut the mouths, keep the background: streamed into the database file ----------
+    has_landmarks = lips20 is not None or (old is not None and old.landmarks is not None)
+    n_art = 0 if old is None or old.articulation is None else old.articulation.shape[1]
+    if n_art:
+        # Recorded video has no ground-truth articulation: NaN marks "unknown".
+        warnings.append("the database has ground-truth articulation; the new sequence's "
+                        "rows are NaN (unknown)")
+    if has_landmarks and (lips20 is None or old is not None and old.landmarks is None):
+        warnings.append("mouth landmarks are stored for only some sequences; the others' "
+                        "rows are NaN (unknown)")
+    with DatabaseWriter(db_path, (size, size, 3), landmarks=has_landmarks,
+                        articulation=n_art) as writer:
+        if old is not None:
+            _copy_database(old, writer, has_landmarks)
+        n_before = len(writer)
+        new_bg = _stream_new_sequence(
+            writer, video, n, ok, usable, poses, size, info, background_size, progress,
+            old=old, meta={"os": os_new, "fn": fn, "phone": phone_all[fn],
+                           "geometry": geometry, "landmarks": lips20, "articulation": n_art},
+            warnings=warnings)
+        if geometry is None:
+            writer.set_geometry(n_before, _streamed_image_geometry(writer, n_before))
+        db = writer.finish(**_database_rest(old, seg, name, text, entry, warnings, sound, rate,
+                                            fps, inventory))
 
     summary = {
         "db": str(db_path), "sequence": name, "os": os_new, "fps": fps, "frames": int(n),
         "samples": int(ok.sum()), "failed_frames": int(len(failed)),
         "failed": [int(i) for i in failed], "failure_reasons": dict(why),
-        "background_frames": 0 if bg is None else int(len(bg)),
+        "background_frames": int(new_bg),
         "landmark_source": source.name, "landmark_default": landmarks is None,
         "landmark_notice": source.notice, "mouth_landmarks": lips20 is not None,
         "geometry_source": geometry_source, "video_duration": n / fps,
@@ -511,18 +500,132 @@ def _file_info(path) -> dict:
             "sha256": h.hexdigest()}
 
 
-def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings, sound=None):
-    """The old database plus one sequence (a new Database; ``old`` is not changed)."""
+#: Frames decoded per block: mouth crops and background frames are written in blocks of
+#: this many, so memory stays bounded whatever the length of the recording.
+BLOCK = 256
+
+
+def _copy_database(old, writer, has_landmarks: bool) -> None:
+    """Copy the samples and background of the database being appended to, block by block."""
+    n = len(old)
+    for s in range(0, n, BLOCK):
+        e = min(n, s + BLOCK)
+        lms = None
+        if has_landmarks:
+            lms = old.landmarks[s:e] if old.landmarks is not None else \
+                np.full((e - s, 20, 2), np.nan, np.float32)
+        writer.add_samples(
+            old.images[s:e], old.os[s:e], old.fn[s:e], old.phone[s:e], old.geometry[s:e],
+            landmarks=lms,
+            articulation=None if old.articulation is None else old.articulation[s:e])
+    if old.background is not None:
+        m = len(old.background)
+        for s in range(0, m, BLOCK // 8):
+            e = min(m, s + BLOCK // 8)
+            writer.add_background(old.background[s:e], old.background_mouth[s:e])
+
+
+def _stream_new_sequence(writer, video, n, ok, usable, poses, size, info, background_size,
+                         progress, *, old, meta, warnings) -> int:
+    """Decode the video once; cut the mouths and keep the background frames, written in
+    blocks. Returns the number of background frames kept."""
     import cv2
 
-    n_new = len(new["os"])
-    art = None
-    if old.articulation is not None:
-        # Recorded video has no ground-truth articulation: NaN marks "unknown".
-        art = np.concatenate([old.articulation,
-                              np.full((n_new, old.articulation.shape[1]), np.nan, np.float32)])
-        warnings.append("the database has ground-truth articulation; the new sequence's "
-                        "rows are NaN (unknown)")
+    f_bg = min(1.0, background_size / max(info["width"], info["height"]))
+    target = None if old is None or old.background is None else \
+        tuple(old.background.shape[1:3])
+    fn, os_new, geometry, lips20 = meta["fn"], meta["os"], meta["geometry"], meta["landmarks"]
+    n_art = meta["articulation"]
+    phone = meta["phone"]
+    crops, bgs, bg_poses = [], [], []
+    state = {"samples": 0, "bg": 0, "keep_bg": True}
+
+    def flush_samples():
+        if not crops:
+            return
+        a = state["samples"]
+        b = a + len(crops)
+        lms = None
+        if writer.has_landmarks:
+            lms = lips20[a:b] if lips20 is not None else \
+                np.full((b - a, 20, 2), np.nan, np.float32)
+        geom = geometry[a:b] if geometry is not None else np.zeros((b - a, 2), np.float32)
+        writer.add_samples(np.stack(crops), np.full(b - a, os_new), fn[a:b], phone[a:b], geom,
+                           landmarks=lms,
+                           articulation=np.full((b - a, n_art), np.nan, np.float32)
+                           if n_art else None)
+        state["samples"] = b
+        crops.clear()
+
+    def flush_background():
+        if bgs and state["keep_bg"]:
+            writer.add_background(np.stack(bgs), np.array(bg_poses, np.float32))
+            state["bg"] += len(bgs)
+        bgs.clear()
+        bg_poses.clear()
+
+    count = 0
+    for i, img in enumerate(bar(iter_frames(video), total=n, desc="cutting mouths",
+                                show=progress, unit="frame")):
+        count += 1
+        if i >= n:
+            continue
+        if ok[i]:
+            crops.append(warp_mouth(img, poses[i], size))
+            if len(crops) >= BLOCK:
+                flush_samples()
+        if usable[i] and state["keep_bg"]:
+            pose = poses[i].astype(np.float64).copy()
+            if f_bg < 1.0:
+                img = cv2.resize(img, None, fx=f_bg, fy=f_bg, interpolation=cv2.INTER_AREA)
+                # cv2.resize maps pixel centres by x' = (x + 0.5) f - 0.5.
+                pose[:2] = (pose[:2] + 0.5) * f_bg - 0.5
+                pose[2] *= f_bg
+            if target is not None and img.shape[:2] != target:
+                (h0, w0), (h1, w1) = target, img.shape[:2]
+                if abs(w0 / h0 - w1 / h1) < 0.01 * (w0 / h0):
+                    f = w0 / w1
+                    img = cv2.resize(img, (w0, h0), interpolation=cv2.INTER_AREA)
+                    pose[:2] = (pose[:2] + 0.5) * f - 0.5
+                    pose[2] *= f
+                else:
+                    warnings.append(f"background frames not stored: this video's frames "
+                                    f"({w1}x{h1}) have another shape than the database's "
+                                    f"({w0}x{h0})")
+                    state["keep_bg"] = False
+                    continue
+            bgs.append(img)
+            bg_poses.append(pose)
+            if len(bgs) >= BLOCK // 8:
+                flush_background()
+    _check_decoded(video, count, n)
+    flush_samples()
+    flush_background()
+    return state["bg"]
+
+
+def _streamed_image_geometry(writer, start: int) -> np.ndarray:
+    """Mouth geometry of the samples ``start:`` measured from their written images in
+    blocks (:func:`toolkit.ingest.pose.image_geometry`, its skin model over them all)."""
+    n = len(writer) - start
+    blocks = [(s, min(n, s + BLOCK)) for s in range(0, n, BLOCK)]
+    model = skin_model((writer.images(start + a, start + b) for a, b in blocks), n)
+    return np.concatenate([measure_mouths(writer.images(start + a, start + b), model)
+                           for a, b in blocks]) if blocks else np.zeros((0, 2))
+
+
+def _database_rest(old, seg, name, text, entry, warnings, sound, rate, fps, inventory) -> dict:
+    """Everything of the new database but its samples and background frames."""
+    if old is None:
+        return {
+            "fps": fps, "inventory": inventory, "sequence_names": [name],
+            "sequence_texts": [text],
+            "provenance": {"generator": "toolkit ingest", "toolkit_version": __version__,
+                           "synthetic": False, "sources": [entry]},
+            "segments": seg,
+            **({} if sound is None else
+               {"audio": sound, "audio_offsets": [0, len(sound)], "audio_rate": rate}),
+        }
     if old.segments is not None:
         oseg = old.segments
     else:
@@ -532,53 +635,20 @@ def _append(old, new, seg, bg, bg_mouth, name, text, entry, warnings, sound=None
                 "end": np.concatenate([a.ends for a in parts]),
                 "phone": np.concatenate([[old.inventory.index(p) for p in a.phones]
                                          for a in parts])}
-    lms = None
-    if old.landmarks is not None or new["landmarks"] is not None:
-        # A sequence whose source gave no mouth points has NaN rows: "unknown".
-        lms = np.concatenate([
-            x if x is not None else np.full((k, 20, 2), np.nan, np.float32)
-            for x, k in ((old.landmarks, len(old)), (new["landmarks"], n_new))])
-        if old.landmarks is None or new["landmarks"] is None:
-            warnings.append("mouth landmarks are stored for only some sequences; the others' "
-                            "rows are NaN (unknown)")
-    segments = {k: np.concatenate([np.asarray(oseg[k]), np.asarray(seg[k])]) for k in seg}
-    obg, obm = old.background, old.background_mouth
-    if bg is not None and obg is not None and bg.shape[1:] != obg.shape[1:]:
-        (h0, w0), (h1, w1) = obg.shape[1:3], bg.shape[1:3]
-        if abs(w0 / h0 - w1 / h1) < 0.01 * (w0 / h0):
-            f = w0 / w1
-            bg = np.stack([cv2.resize(b, (w0, h0), interpolation=cv2.INTER_AREA) for b in bg])
-            bg_mouth = bg_mouth.copy()
-            bg_mouth[:, 0] = (bg_mouth[:, 0] + 0.5) * f - 0.5
-            bg_mouth[:, 1] = (bg_mouth[:, 1] + 0.5) * f - 0.5
-            bg_mouth[:, 2] *= f
-        else:
-            warnings.append(f"background frames not stored: this video's frames ({w1}x{h1}) "
-                            f"have another shape than the database's ({w0}x{h0})")
-            bg = bg_mouth = None
-    if bg is None:
-        bg_all, bm_all = obg, obm
-    elif obg is None:
-        bg_all, bm_all = bg, bg_mouth
-    else:
-        bg_all = np.concatenate([obg, bg])
-        bm_all = np.concatenate([obm, bg_mouth])
     prov = dict(old.provenance)
     prov["sources"] = list(prov.get("sources", [])) + [entry]
     prov.setdefault("synthetic", False)
     if prov["synthetic"]:
         prov["contains_recorded"] = True
-    return Database(
-        **_append_audio(old, sound, warnings),
-        images=np.concatenate([old.images, new["images"]]),
-        os=np.concatenate([old.os, new["os"]]), fn=np.concatenate([old.fn, new["fn"]]),
-        phone=np.concatenate([old.phone, new["phone"]]),
-        geometry=np.concatenate([old.geometry, new["geometry"]]), fps=old.fps,
-        inventory=old.inventory, sequence_names=list(old.sequence_names) + [name],
-        sequence_texts=list(old.sequence_texts) + [text], provenance=prov,
-        articulation=art, articulation_names=old.articulation_names,
-        background=bg_all, background_mouth=bm_all, segments=segments, landmarks=lms,
-    )
+    return {
+        **_append_audio(old, None if sound is None else (sound, rate), warnings),
+        "fps": old.fps, "inventory": old.inventory,
+        "sequence_names": list(old.sequence_names) + [name],
+        "sequence_texts": list(old.sequence_texts) + [text], "provenance": prov,
+        "articulation_names": old.articulation_names,
+        "segments": {k: np.concatenate([np.asarray(oseg[k]), np.asarray(seg[k])])
+                     for k in seg},
+    }
 
 
 def _append_audio(old, sound, warnings) -> dict:

@@ -348,25 +348,90 @@ def image_geometry(images, threshold: float = 3.0):
     ndarray of shape (n, 2)
         ``(height, width)`` in pixels; 0 where no region is found.
     """
+    images = np.asarray(images, np.uint8)
+    if len(images) == 0:
+        return np.zeros((0, 2))
+    return measure_mouths(images, skin_model([images], len(images)), threshold)
+
+
+#: Skin pixels the colour model of :func:`skin_model` is fitted to, at most.
+SKIN_PIXELS = 200_000
+
+
+def _lab(images) -> np.ndarray:
+    import cv2
+
+    feat = np.stack([cv2.cvtColor(x, cv2.COLOR_RGB2LAB) for x in images]).astype(np.float32)
+    feat[..., 0] *= 0.5
+    return feat
+
+
+def _frame_coords(h: int, w: int):
+    yy, xx = np.mgrid[0:h, 0:w]
+    return (xx - (w - 1) / 2) / w, (yy - (h - 1) / 2) / h
+
+
+def skin_model(blocks, n: int):
+    """The skin colour model of :func:`image_geometry`, fitted block by block.
+
+    Parameters
+    ----------
+    blocks : iterable of uint8 ndarray (k, size, size, 3)
+        The ``n`` normalised mouth images of a sequence, in order, in blocks of any size
+        (so a long recording is never in memory whole); the result is the same as for the
+        whole array at once.
+    n : int
+        Their total number.
+
+    Returns
+    -------
+    (mean, inverse covariance) of the outer band's pixels in half-lightness CIE Lab,
+    every k-th band pixel taking part when there are more than :data:`SKIN_PIXELS`.
+    """
+    picked, seen, step, per = [], 0, 1, None
+    for block in blocks:
+        block = np.asarray(block, np.uint8)
+        if len(block) == 0:
+            continue
+        h, w = block.shape[1:3]
+        u, v = _frame_coords(h, w)
+        band = (np.abs(v) > 0.3) | (np.abs(u) > 0.42)
+        if per is None:
+            per = int(band.sum())
+            total = per * n
+            step = total // SKIN_PIXELS + 1 if total > SKIN_PIXELS else 1
+        pix = _lab(block)[:, band].reshape(-1, 3)
+        # the global indices seen + k that are multiples of step
+        first = (-seen) % step
+        picked.append(pix[first::step])
+        seen += len(pix)
+    if not picked:
+        raise ValueError("no images to fit the skin colour model to")
+    pix = np.concatenate(picked)
+    mu = pix.mean(axis=0)
+    # The floor on the covariance keeps a perfectly flat (synthetic) skin from turning
+    # every compression artefact into "mouth".
+    icov = np.linalg.inv(np.cov(pix.T) + np.eye(3) * 4.0)
+    return mu, icov
+
+
+def measure_mouths(images, model, threshold: float = 3.0) -> np.ndarray:
+    """Mouth height and width of each image under a :func:`skin_model` (the measuring step
+    of :func:`image_geometry`); works on any block of a sequence's images.
+
+    Returns
+    -------
+    ndarray of shape (n, 2): ``(height, width)`` in pixels, 0 where no region is found.
+    """
     import cv2
 
     images = np.asarray(images, np.uint8)
     n, h, w = images.shape[:3]
     if n == 0:
         return np.zeros((0, 2))
-    feat = np.stack([cv2.cvtColor(x, cv2.COLOR_RGB2LAB) for x in images]).astype(np.float32)
-    feat[..., 0] *= 0.5
-    yy, xx = np.mgrid[0:h, 0:w]
-    u = (xx - (w - 1) / 2) / w
-    v = (yy - (h - 1) / 2) / h
-    band = (np.abs(v) > 0.3) | (np.abs(u) > 0.42)
-    pix = feat[:, band].reshape(-1, 3)
-    if len(pix) > 200_000:
-        pix = pix[:: len(pix) // 200_000 + 1]
-    mu = pix.mean(axis=0)
-    # The floor on the covariance keeps a perfectly flat (synthetic) skin from turning
-    # every compression artefact into "mouth".
-    icov = np.linalg.inv(np.cov(pix.T) + np.eye(3) * 4.0)
+    mu, icov = model
+    feat = _lab(images)
+    u, v = _frame_coords(h, w)
     window = (np.abs(v) < 0.3) & (np.abs(u) < 0.46)
     middle = np.abs(u[0]) < 0.15
     gap = max(2, w // 10)
