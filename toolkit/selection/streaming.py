@@ -304,7 +304,7 @@ class StreamLattice:
         self.base = base
         self.params = base.params
         self.inventory = base.inventory
-        self.os, self.fn = base.os, base.fn
+        self.os, self.fn, self.features = base.os, base.fn, base.features
         self.targets = TargetStream(base.fps, base.inventory, source)
         self._sets: dict = {}      # step -> set id
         self._tcs: dict = {}       # step -> raw target costs

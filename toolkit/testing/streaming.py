@@ -41,6 +41,7 @@ class GrowingLattice:
     def __init__(self, lattice):
         self.lattice = lattice
         self.params = lattice.params
+        self.os, self.fn, self.features = lattice.os, lattice.fn, lattice.features
         self.n_known = 0
         self.ended = False
         self.first = 0
