@@ -12,6 +12,11 @@ forced (``reason="lag"``): the best current path's frame is committed and from t
 paths through the committed frames survive (the states whose chain misses it are dropped).
 When the input ends, the best final state's chain decides the rest (``reason="end"``).
 With ``lag=None`` nothing is forced and the path equals offline Viterbi's, bit for bit.
+
+With ``restrict=False`` a forced frame restricts nothing: the search stays the offline one,
+so every frame decided by convergence (or at the end) is offline Viterbi's, and only forced
+frames are guesses; the price is a concatenation after a wrongly guessed frame that no
+search path contains (a jump back onto the optimal path).
 """
 
 from __future__ import annotations
@@ -31,6 +36,10 @@ class StreamingViterbiSelector(StreamingSelector):
         Most target frames a frame may wait after it is known before it is forced
         (``0``: every frame is forced at once, by the best current path); None: never
         forced (exact, the offline Viterbi path).
+    restrict : bool
+        After a forced frame, only paths through it survive (True: the emitted path is the
+        best one given what was forced), or the search goes on unchanged (False: frames
+        decided exactly are always offline Viterbi's).
 
     Memory: back-pointers of at most ``lag + 1`` steps (with ``lag=None``, of the steps
     since the chains last met). Time per step: the offline Viterbi step plus a traceback
@@ -41,8 +50,9 @@ class StreamingViterbiSelector(StreamingSelector):
     version = "1.0"
     exact = True  # with lag=None
 
-    def __init__(self, lag=None):
+    def __init__(self, lag=None, restrict=True):
         self.lag = lag
+        self.restrict = restrict
 
     # --- state ----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -104,8 +114,8 @@ class StreamingViterbiSelector(StreamingSelector):
                                     index=int(lattice.candidates(s)[int(p)]), reason=reason,
                                     exact=exact, offline=exact and not self._forced,
                                     latency=self._t - s))
-        if reason == "lag":
-            self._forced = True
+        if reason == "lag" and self.restrict:
+            self._forced = True  # the search is now restricted: later frames may differ
         self._u += len(chain)
         for s in [s for s in self._back if s <= self._u]:
             del self._back[s]
@@ -142,9 +152,10 @@ class StreamingViterbiSelector(StreamingSelector):
             at_u = states.copy()
             for s in range(self._t, self._u, -1):
                 at_u = self._back[s][at_u]
-            keep = at_u == pu
-            self._alive = states[keep]
-            self._acc = self._acc[keep]
+            if self.restrict:
+                keep = at_u == pu
+                self._alive = states[keep]
+                self._acc = self._acc[keep]
             out += self._emit(lattice, [pu], "lag")
 
     def _finish(self, lattice) -> list:

@@ -95,6 +95,46 @@ def test_lag_bounds_every_frame_and_forced_frames_are_reported(speaker, lag):
     assert st.total >= off.total * (1 - 1e-9)
 
 
+@pytest.mark.parametrize("lag", [0, 3, 10])
+def test_unrestricted_stream_decides_exact_frames_as_offline(speaker, lag):
+    db, X, phones, durs = speaker
+    lat, off = _offline(db, X, phones, durs)
+    base = StreamingDatabase.from_database(db, X, exclude_os=HELD,
+                                           phones=sorted(set(phones)))
+    st = open_stream(base, lag=lag, restrict=False)
+    frames = []
+    for k in range(0, len(phones), 2):
+        frames += st.push(phones[k:k + 2], durs[k:k + 2])
+    frames += st.end()
+    assert [f.step for f in frames] == list(range(lat.n_steps))
+    exact = [f for f in frames if f.exact]
+    assert st.forced == len(frames) - len(exact)
+    assert exact or lag == 0  # lag 0 forces every frame as soon as it is known
+    for f in frames:
+        assert f.decision.offline == f.exact
+        if f.exact:  # the search was never restricted: exact frames are offline's
+            assert f.index == off.indices[f.step], f"step {f.step} ({f.decision.reason})"
+        if f.decision.reason != "end":
+            assert f.decision.latency <= lag
+
+
+def test_unrestricted_exact_frames_are_offline_on_random_lattices():
+    from toolkit.testing.streaming import run_stream
+    from toolkit.testing.selectors import random_lattice
+    from toolkit_plugins.viterbi_stream import StreamingViterbiSelector
+
+    rng = np.random.default_rng(21)
+    for k in range(60):
+        lat = random_lattice(rng, n_steps=int(rng.integers(1, 30)))
+        want = run_selector(get_selector("viterbi")(), lat).positions
+        for lag in (0, 2):
+            frames, _ = run_stream(StreamingViterbiSelector(lag=lag, restrict=False), lat,
+                                   [1, 3, 2])
+            for d in frames:
+                if d.exact:
+                    assert d.position == want[d.step], (k, lag, d)
+
+
 def test_streaming_selector_on_a_whole_lattice_is_viterbi(speaker):
     db, X, phones, durs = speaker
     lat, off = _offline(db, X, phones, durs)

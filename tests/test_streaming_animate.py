@@ -67,6 +67,21 @@ def test_streamed_frames_equal_the_offline_animation_where_exact(animator, lag):
     assert [f.seconds for f in frames] == sorted(f.seconds for f in frames)
 
 
+def test_unrestricted_stream_frames_equal_offline_wherever_exact(small_corpus_path):
+    from toolkit.animate.streaming import StreamingAnimator
+
+    anim = StreamingAnimator(small_corpus_path, features="pca", lag=3, voice=None,
+                             selector_params={"restrict": False})
+    phones, durs = _phones(anim.db)
+    frames = list(anim.frames(phones=phones, durations=durs))
+    idx, images = _offline(anim, phones, durs)
+    exact = [f for f in frames if f.exact]
+    assert exact and anim.last["forced"] > 0
+    for f in exact:
+        assert f.offline and f.index == idx[f.k]
+        assert np.array_equal(f.image, images[f.k]), f"frame {f.k} differs from offline"
+
+
 def test_text_stream_gives_every_frame_its_sound(animator):
     frames = list(animator.frames(TEXT))
     s = animator.last

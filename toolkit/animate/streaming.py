@@ -82,11 +82,13 @@ class StreamingAnimator:
         Progress bars of the feature fit.
     voice : str or None
         espeak-ng voice to load now (:meth:`warm_up`); None: load nothing yet.
+    selector_params : dict, optional
+        More keyword arguments of the selector (``viterbi_stream``: ``restrict``).
     """
 
     def __init__(self, db=None, *, features: str = "lle", selector: str = "viterbi_stream",
                  lag: int | None = 10, params=None, feature_params=None, progress=None,
-                 voice: str | None = "en-us"):
+                 voice: str | None = "en-us", selector_params: dict | None = None):
         from toolkit.animate.pipeline import _open_db
         from toolkit.animate.render import database_mask
         from toolkit.features import fit_feature_space
@@ -100,6 +102,7 @@ class StreamingAnimator:
             raise ToolkitError(f"selector {selector!r} cannot stream; use a streaming selector "
                                "such as viterbi_stream")
         self.selector_name = selector
+        self.selector_params = dict(selector_params or {})
         self.lag = lag
         self.features_name = features
         self.db = _open_db(db)
@@ -140,7 +143,8 @@ class StreamingAnimator:
             raise ToolkitError("give either text or phones (with durations) to animate")
         t0 = time.perf_counter()
         src = f"tts: {text[:40]!r}" if text is not None else "<phones>"
-        stream = open_stream(self.base, self.selector_name, lag=self.lag, source=src)
+        stream = open_stream(self.base, self.selector_name, lag=self.lag, source=src,
+                             **self.selector_params)
         said_phones, said_durs, audio = [], [], []
         sr = None
         state = {"k": 0, "audio_at": 0, "first": None}
@@ -211,7 +215,7 @@ def animate_stream(text: str, out, *, db=None, features: str = "lle",
                    selector: str = "viterbi_stream", lag: int | None = 10, params=None,
                    voice: str = "en-us", rate: int | None = None, feature_params=None,
                    progress=None, animator: StreamingAnimator | None = None,
-                   on_frame=None) -> dict:
+                   on_frame=None, selector_params: dict | None = None) -> dict:
     """Speak ``text`` and write the talking head live as a fragmented MP4 (playable while
     it is written, see :class:`toolkit.video.FragmentedMP4Writer`).
 
@@ -238,7 +242,8 @@ def animate_stream(text: str, out, *, db=None, features: str = "lle",
     t = time.perf_counter()
     anim = animator or StreamingAnimator(db, features=features, selector=selector, lag=lag,
                                          params=params, feature_params=feature_params,
-                                         progress=progress, voice=voice)
+                                         progress=progress, voice=voice,
+                                         selector_params=selector_params)
     prepare = time.perf_counter() - t
     indices, reasons, exact, offline = [], [], 0, 0
     if anim.sample_rate is None:

@@ -46,6 +46,10 @@ def register(sub):
     p.add_argument("--lag", type=int, default=10, metavar="FRAMES",
                    help="with --stream: the most frames a frame may wait before the best "
                    "current path decides it (default 10; frames decided earlier are exact)")
+    p.add_argument("--unrestricted", action="store_true",
+                   help="with --stream: a frame forced by the lag does not restrict the search, "
+                   "so every exact frame is the offline animation's (default: later frames "
+                   "continue the forced one, a cheaper path)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
@@ -66,7 +70,8 @@ def run_stream(args):
     selector = "viterbi_stream" if args.selector == "viterbi" else args.selector
     s = animate_stream(args.text, args.out, db=args.db, features=args.features,
                        selector=selector, lag=args.lag, params=args.params, voice=args.voice,
-                       rate=args.rate)
+                       rate=args.rate,
+                       selector_params={"restrict": False} if args.unrestricted else None)
     if args.json:
         s = {k: v for k, v in s.items() if k not in ("indices", "reasons", "durations")}
         print(json.dumps(s, indent=2))
@@ -76,7 +81,8 @@ def run_stream(args):
     print(f"time to first frame {s['first_frame_seconds']:.3f} s; streamed in "
           f"{s['seconds']:.2f} s ({s['realtime_factor']:.1f}x real time); selector "
           f"{s['selector']} lag {s['lag']}: {s['exact_frames']} frames exact, "
-          f"{s['forced']} forced by the lag")
+          f"{s['forced']} forced by the lag, {s['offline_frames']} provably the offline "
+          "animation's")
     return 0
 
 
@@ -87,6 +93,10 @@ def run(args):
 
     if args.stream:
         return run_stream(args)
+    if args.unrestricted:
+        from toolkit.errors import ConfigError
+
+        raise ConfigError("--unrestricted applies to --stream only")
 
     s = animate(args.text, args.out, db=args.db, features=args.features,
                 selector=args.selector, params=args.params, strip=args.strip,
