@@ -160,3 +160,26 @@ def test_cli_animate_stream(small_corpus_path, tmp_path, capsys):
     assert "--stream cannot be combined with --strip" in capsys.readouterr().err
     rc = main(["animate", "--stream", "--text", "Hi", "--out", str(out), "--lag", "-1"])
     assert rc != 0 and "--lag -1" in capsys.readouterr().err
+
+
+def test_speech_stream_gives_the_phones_of_synthesize_incrementally():
+    from toolkit.speech.tts import synthesize, synthesize_stream
+
+    text = "We are working on facial animation. " * 2 + "Is it nice, or not?"
+    chunks = list(synthesize_stream(text))
+    assert chunks[-1].final and not any(c.final for c in chunks[:-1])
+    with_phones = [k for k, c in enumerate(chunks) if c.phones]
+    assert len(with_phones) > 3 and with_phones[0] < len(chunks) - 1  # not all at the end
+    phones = [p for c in chunks for p in c.phones]
+    durs = np.concatenate([c.durations for c in chunks])
+    audio = np.concatenate([c.audio for c in chunks])
+    off = synthesize(text)
+    assert phones == off.phones
+    # espeak-ng's timing of one text varies by well under a millisecond between calls
+    np.testing.assert_allclose(durs, off.durations, atol=2e-3)
+    assert durs.sum() == pytest.approx(len(audio) / chunks[0].sample_rate, abs=1e-9)
+    assert all(p != q for p, q in zip(phones, phones[1:]))  # equal neighbours merged
+    with pytest.raises(ToolkitError, match="no voice 'xx-none'"):
+        list(synthesize_stream("hello", voice="xx-none"))
+    with pytest.raises(ToolkitError, match="outside 80..450"):
+        list(synthesize_stream("hello", rate=20))

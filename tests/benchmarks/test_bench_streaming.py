@@ -9,9 +9,9 @@ space). The process is pinned to one core (``sched_setaffinity``) with one BLAS 
 OpenCV thread, so espeak-ng's thread shares that core too.
 
 * cost ratio: the phones of held-out recorded sequences laid end to end (60 s of speech,
-  those sequences held out), streamed three phones at a time, for lags 5, 10 and 25 frames:
-  the streamed path's objective over offline Viterbi's, the frames forced, and the frames
-  equal to offline's;
+  those sequences held out), streamed three phones at a time, for lags 5, 10 and 25 frames,
+  with forced frames restricting the search (the default) or not: the streamed path's
+  objective over offline Viterbi's, the frames forced, and the frames equal to offline's;
 * first frame: a prepared :class:`~toolkit.animate.streaming.StreamingAnimator` (database,
   features, tables and espeak-ng's voice loaded: all text-independent) takes a one-sentence
   and a 60-second text: seconds from the text to the first rendered frame, against the
@@ -107,8 +107,9 @@ def held_out(db):
     return phones, np.array(durs), held, space.features
 
 
+@pytest.mark.parametrize("restrict", [True, False], ids=["restricted", "unrestricted"])
 @pytest.mark.parametrize("lag", [5, 10, 25])
-def test_bench_stream_cost_ratio(benchmark, one_core, db, held_out, lag):
+def test_bench_stream_cost_ratio(benchmark, one_core, db, held_out, lag, restrict):
     from toolkit.registry import get_selector
     from toolkit.selection import lattice_from_database, run_selector, targets_from_phones
     from toolkit.selection.streaming import StreamingDatabase, open_stream
@@ -120,7 +121,7 @@ def test_bench_stream_cost_ratio(benchmark, one_core, db, held_out, lag):
     base = StreamingDatabase.from_database(db, X, exclude_os=held)
 
     def stream():
-        st = open_stream(base, lag=lag)
+        st = open_stream(base, lag=lag, restrict=restrict)
         out = []
         for k in range(0, len(phones), 3):
             out += st.push(phones[k:k + 3], durs[k:k + 3])
@@ -135,12 +136,14 @@ def test_bench_stream_cost_ratio(benchmark, one_core, db, held_out, lag):
     same_exact = float(np.mean([f.index == off.indices[f.step] for f in exact])) if exact \
         else float("nan")
     secs = benchmark.stats.stats.mean
-    benchmark.extra_info.update({"lag": lag, "cost_ratio": ratio, "frames": len(frames),
+    benchmark.extra_info.update({"lag": lag, "restrict": restrict, "cost_ratio": ratio,
+                                 "frames": len(frames),
                                  "forced": st.forced, "equal_offline": same,
                                  "exact_equal_offline": same_exact,
                                  "offline_flagged": sum(f.decision.offline for f in frames),
                                  "speech_s": tg.duration, "stream_s": secs})
-    print(f"\nlag {lag:2d}: cost ratio {ratio:.4f} (stream {st.total:.1f} / offline "
+    kind = "restricted" if restrict else "unrestricted"
+    print(f"\n{kind} lag {lag:2d}: cost ratio {ratio:.4f} (stream {st.total:.1f} / offline "
           f"{off.total:.1f}), {st.forced} of {len(frames)} frames forced, "
           f"{100 * same:.1f}% equal offline ({100 * same_exact:.1f}% of the exact ones), "
           f"{sum(f.decision.offline for f in frames)} provably offline; "

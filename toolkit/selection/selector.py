@@ -189,7 +189,7 @@ class DecidedFrame:
         ``reason != "lag"``: the frame is final among the surviving paths.
     offline : bool
         The frame is provably the offline (whole-utterance) Viterbi frame: exact, and no
-        frame before it was forced (a forced frame restricts the search to paths through it).
+        forced frame before it has restricted the search to the paths through it.
     latency : int
         Target frames known beyond this one when it was emitted (``newest - step``).
     """
