@@ -129,13 +129,14 @@ class StreamingAnimator:
         return next(iter_frames(self.db, [index], start_frame=k, mask=self.mask))
 
     def frames(self, text: str | None = None, *, phones=None, durations=None,
-               voice: str = "en-us", rate: int | None = None):
+               voice: str = "en-us", rate: int | None = None, keep_speech: bool = True):
         """Yield :class:`LiveFrame` objects for ``text`` (spoken by espeak-ng), or for
         ``phones`` with ``durations`` in seconds (no sound), as they are decided.
 
         After the generator is exhausted, :attr:`last` holds the stream's summary: the
-        phones and durations used, the speech, ``forced``, ``total`` (the objective of the
-        emitted path), ``first_frame_seconds``, ``seconds``.
+        phones and durations used, the speech (``audio``, kept only with ``keep_speech``:
+        without it, memory stays bounded however long the text), ``forced``, ``total``
+        (the objective of the emitted path), ``first_frame_seconds``, ``seconds``.
         """
         from toolkit.selection.streaming import open_stream
 
@@ -180,7 +181,8 @@ class StreamingAnimator:
                                            inventory=self.db.inventory):
                 sr = chunk.sample_rate
                 if len(chunk.audio):
-                    audio.append(chunk.audio)
+                    if keep_speech:
+                        audio.append(chunk.audio)
                     buf[0] = np.concatenate([buf[0], chunk.audio])
                 decided = []
                 if chunk.phones:
@@ -249,7 +251,7 @@ def animate_stream(text: str, out, *, db=None, features: str = "lle",
     if anim.sample_rate is None:
         anim.warm_up(voice)  # espeak-ng's sample rate, before the first frame is written
     with FragmentedMP4Writer(out, anim.fps, anim.sample_rate) as w:
-        for f in anim.frames(text, voice=voice, rate=rate):
+        for f in anim.frames(text, voice=voice, rate=rate, keep_speech=False):
             if len(f.audio):
                 w.add_audio(f.audio)
             w.add_frame(f.image)
