@@ -222,15 +222,18 @@ def test_bench_sustained_speed(benchmark, animator, long_text, output, tmp_path)
     def live():
         return animate_stream(long_text, tmp_path / "live.mp4", animator=anim)["duration"]
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     video_s = benchmark.pedantic(frames_only if output == "frames" else live, rounds=1,
                                  iterations=1)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     s = anim.last
     benchmark.extra_info.update({"output": output, "video_s": video_s, "wall_s": wall,
-                                 "realtime_factor": video_s / wall, "forced": s["forced"],
+                                 "cpu_s": cpu, "realtime_factor": video_s / wall,
+                                 "cpu_realtime_factor": video_s / cpu, "forced": s["forced"],
                                  "frames": s["frames"],
                                  "first_frame_s": s["first_frame_seconds"]})
+    # CPU time (all threads of the process) is what an idle core would take, about
     print(f"\n60-s text, {output}: {video_s:.1f} s of video in {wall:.2f} s on one core = "
-          f"{video_s / wall:.1f}x real time; first frame after {s['first_frame_seconds']:.3f}"
-          f" s; {s['forced']} of {s['frames']} frames forced (lag {anim.lag})")
+          f"{video_s / wall:.1f}x real time ({cpu:.2f} s of CPU: {video_s / cpu:.1f}x); "
+          f"first frame after {s['first_frame_seconds']:.3f} s; {s['forced']} of "
+          f"{s['frames']} frames forced (lag {anim.lag})")
