@@ -82,11 +82,13 @@ class StreamingAnimator:
         Progress bars of the feature fit.
     voice : str or None
         espeak-ng voice to load now (:meth:`warm_up`); None: load nothing yet.
+    selector_params : dict, optional
+        More keyword arguments of the selector (``viterbi_stream``: ``restrict``).
     """
 
     def __init__(self, db=None, *, features: str = "lle", selector: str = "viterbi_stream",
                  lag: int | None = 10, params=None, feature_params=None, progress=None,
-                 voice: str | None = "en-us"):
+                 voice: str | None = "en-us", selector_params: dict | None = None):
         from toolkit.animate.pipeline import _open_db
         from toolkit.animate.render import database_mask
         from toolkit.features import fit_feature_space
@@ -100,6 +102,7 @@ class StreamingAnimator:
             raise ToolkitError(f"selector {selector!r} cannot stream; use a streaming selector "
                                "such as viterbi_stream")
         self.selector_name = selector
+        self.selector_params = dict(selector_params or {})
         self.lag = lag
         self.features_name = features
         self.db = _open_db(db)
@@ -126,13 +129,14 @@ class StreamingAnimator:
         return next(iter_frames(self.db, [index], start_frame=k, mask=self.mask))
 
     def frames(self, text: str | None = None, *, phones=None, durations=None,
-               voice: str = "en-us", rate: int | None = None):
+               voice: str = "en-us", rate: int | None = None, keep_speech: bool = True):
         """Yield :class:`LiveFrame` objects for ``text`` (spoken by espeak-ng), or for
         ``phones`` with ``durations`` in seconds (no sound), as they are decided.
 
         After the generator is exhausted, :attr:`last` holds the stream's summary: the
-        phones and durations used, the speech, ``forced``, ``total`` (the objective of the
-        emitted path), ``first_frame_seconds``, ``seconds``.
+        phones and durations used, the speech (``audio``, kept only with ``keep_speech``:
+        without it, memory stays bounded however long the text), ``forced``, ``total``
+        (the objective of the emitted path), ``first_frame_seconds``, ``seconds``.
         """
         from toolkit.selection.streaming import open_stream
 
@@ -140,7 +144,8 @@ class StreamingAnimator:
             raise ToolkitError("give either text or phones (with durations) to animate")
         t0 = time.perf_counter()
         src = f"tts: {text[:40]!r}" if text is not None else "<phones>"
-        stream = open_stream(self.base, self.selector_name, lag=self.lag, source=src)
+        stream = open_stream(self.base, self.selector_name, lag=self.lag, source=src,
+                             **self.selector_params)
         said_phones, said_durs, audio = [], [], []
         sr = None
         state = {"k": 0, "audio_at": 0, "first": None}
@@ -176,7 +181,8 @@ class StreamingAnimator:
                                            inventory=self.db.inventory):
                 sr = chunk.sample_rate
                 if len(chunk.audio):
-                    audio.append(chunk.audio)
+                    if keep_speech:
+                        audio.append(chunk.audio)
                     buf[0] = np.concatenate([buf[0], chunk.audio])
                 decided = []
                 if chunk.phones:
@@ -211,7 +217,7 @@ def animate_stream(text: str, out, *, db=None, features: str = "lle",
                    selector: str = "viterbi_stream", lag: int | None = 10, params=None,
                    voice: str = "en-us", rate: int | None = None, feature_params=None,
                    progress=None, animator: StreamingAnimator | None = None,
-                   on_frame=None) -> dict:
+                   on_frame=None, selector_params: dict | None = None) -> dict:
     """Speak ``text`` and write the talking head live as a fragmented MP4 (playable while
     it is written, see :class:`toolkit.video.FragmentedMP4Writer`).
 
@@ -238,13 +244,14 @@ def animate_stream(text: str, out, *, db=None, features: str = "lle",
     t = time.perf_counter()
     anim = animator or StreamingAnimator(db, features=features, selector=selector, lag=lag,
                                          params=params, feature_params=feature_params,
-                                         progress=progress, voice=voice)
+                                         progress=progress, voice=voice,
+                                         selector_params=selector_params)
     prepare = time.perf_counter() - t
     indices, reasons, exact, offline = [], [], 0, 0
     if anim.sample_rate is None:
         anim.warm_up(voice)  # espeak-ng's sample rate, before the first frame is written
     with FragmentedMP4Writer(out, anim.fps, anim.sample_rate) as w:
-        for f in anim.frames(text, voice=voice, rate=rate):
+        for f in anim.frames(text, voice=voice, rate=rate, keep_speech=False):
             if len(f.audio):
                 w.add_audio(f.audio)
             w.add_frame(f.image)
