@@ -11,7 +11,9 @@ memory of one run).
 The database is the built-in speaker at ``$TOOLKIT_BENCH_DB`` (default ``/tmp/bi20k.h5``)
 with 12 PCA components plus the mouth geometry, scaled to natural frame steps; when that
 file is absent, the built-in speaker is generated at 20000 frames (once, in
-``~/.cache/toolkit/bench``).
+``~/.cache/toolkit/bench``). ``$TOOLKIT_BENCH_DBS``, a comma-separated list, runs every
+benchmark on each database (issue 19: 20000, 60000 and 90000 samples) and prints the
+figures side by side at the end (real-time factor per size).
 
 Selectors run through ``toolkit.selection.run_selector``, as in a comparison (its one-BLAS-thread
 limit included).
@@ -59,12 +61,38 @@ def _held_out_targets(os_, fn, ph, inv, alignments=None):
     return Targets(np.array(labels[: int(SECONDS * FPS)]), FPS, inv, "held-out sequences"), held
 
 
-@pytest.fixture(scope="module")
-def case():
+def _paths():
+    many = os.environ.get("TOOLKIT_BENCH_DBS")
+    if many:
+        return [p.strip() for p in many.split(",") if p.strip()]
+    return [os.environ.get("TOOLKIT_BENCH_DB", "/tmp/bi20k.h5")]
+
+
+#: (benchmark, database) -> printed figure, for the side-by-side table
+_TABLE: dict = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _side_by_side():
+    yield
+    if not _TABLE:
+        return
+    dbs = list(dict.fromkeys(d for _, d in _TABLE))
+    names = list(dict.fromkeys(n for n, _ in _TABLE))
+    w = max(len(n) for n in names)
+    lines = ["", "real time factor (speech seconds per second), side by side:",
+             " " * w + "".join(f"  {d:>16}" for d in dbs)]
+    for n in names:
+        lines.append(n.ljust(w) + "".join(f"  {_TABLE.get((n, d), ''):>16}" for d in dbs))
+    print("\n".join(lines))
+
+
+@pytest.fixture(scope="module", params=_paths(), ids=lambda p: os.path.basename(p))
+def case(request):
     from toolkit.data.database import load_database
     from toolkit.features import fit_feature_space
 
-    path = os.environ.get("TOOLKIT_BENCH_DB", "/tmp/bi20k.h5")
+    path = request.param
     if not os.path.exists(path):
         # the built-in speaker at 20000 frames, generated once (shared with the feature benchmark)
         from pathlib import Path
@@ -87,7 +115,7 @@ def case():
     print(f"\nbenchmark database: {what}; {len(targets)} targets ({targets.duration:g} s), "
           f"held out {len(held)} sequences")
     return {"X": X, "os": os_, "fn": fn, "ph": ph, "inv": inv, "targets": targets,
-            "held": held}
+            "held": held, "name": f"{os.path.basename(path)} ({len(db)})"}
 
 
 def _lattice(case, k):
@@ -111,8 +139,10 @@ def _one_thread():
     return threadpool_limits(limits=1)
 
 
-def _report(benchmark, what, speech, peak, lat=None):
+def _report(benchmark, what, speech, peak, lat=None, case=None):
     mean = benchmark.stats.stats.mean
+    if case is not None:
+        _TABLE[(what, case["name"])] = f"{speech / mean:.0f}x"
     benchmark.extra_info.update({"rtf": speech / mean, "peak_mb": peak, "speech_s": speech})
     extra = ""
     if lat is not None:
@@ -129,7 +159,7 @@ def test_bench_lattice(benchmark, case, k):
     with _one_thread():
         benchmark.pedantic(_lattice, args=(case, k), rounds=5, iterations=1, warmup_rounds=1)
         peak = _peak_mb(lambda: _lattice(case, k))
-    _report(benchmark, f"lattice k={k}", case["targets"].duration, peak)
+    _report(benchmark, f"lattice k={k}", case["targets"].duration, peak, case=case)
 
 
 @pytest.mark.parametrize("name,params", [("viterbi", {}), ("beam", {"width": 64}),
@@ -145,7 +175,7 @@ def test_bench_select(benchmark, case, name, params, k):
         benchmark.pedantic(run_selector, args=(sel, lat), rounds=rounds, iterations=1,
                            warmup_rounds=1)
         peak = _peak_mb(lambda: run_selector(sel, lat))
-    _report(benchmark, f"{name} k={k}", case["targets"].duration, peak, lat)
+    _report(benchmark, f"{name} k={k}", case["targets"].duration, peak, lat, case=case)
 
 
 @pytest.mark.parametrize("k", [None, 300], ids=["full", "k300"])
@@ -158,4 +188,4 @@ def test_bench_lattice_plus_viterbi(benchmark, case, k):
     with _one_thread():
         benchmark.pedantic(run, rounds=3, iterations=1, warmup_rounds=1)
         peak = _peak_mb(run)
-    _report(benchmark, f"lattice + viterbi k={k}", case["targets"].duration, peak)
+    _report(benchmark, f"lattice + viterbi k={k}", case["targets"].duration, peak, case=case)

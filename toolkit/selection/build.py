@@ -17,6 +17,7 @@ from toolkit.errors import DatabaseError
 from toolkit.selection import costs as _costs
 from toolkit.selection.costs import CostParams
 from toolkit.selection.lattice import Lattice
+from toolkit.selection.neighbours import cached_table
 
 
 def lattice_from_database(db, features, targets, params=None, exclude_os=(), **kw) -> Lattice:
@@ -123,9 +124,11 @@ def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(
     held = f" (held out: sequences {exclude.tolist()})" if exclude.size else ""
     source_phone = _source_phones(targets.phone, by_phone, M, inventory, held)
     silence = _costs.silence_index(inventory)
+    sctx = cached_table("contexts", lambda: _costs.sample_context(os, fn, phone, params.n,
+                                                                  silence),
+                        (os, fn, phone), (params.n, silence))
     set_of_step, sets, tcs = _candidate_sets(
-        source_phone, by_phone, M, targets.context(params.n),
-        _costs.sample_context(os, fn, phone, params.n, silence), params.context_weights(),
+        source_phone, by_phone, M, targets.context(params.n), sctx, params.context_weights(),
         params.max_candidates)
     return Lattice(features=features, os=os, fn=fn, phone=phone, targets=targets,
                    params=params, inventory=inventory, M=M, source_phone=source_phone,

@@ -16,6 +16,7 @@ long utterances (searches go forward).
 
 from __future__ import annotations
 
+import hashlib
 from typing import NamedTuple
 
 import numpy as np
@@ -53,6 +54,42 @@ class StepNeighbours(NamedTuple):
     weighted: np.ndarray
     g: np.ndarray
     f: np.ndarray
+
+
+#: Per-database tables kept by :func:`cached_table` (the most recent ones).
+TABLE_CACHE_SIZE = 8
+_TABLES: dict = {}
+
+
+def _digest(*arrays) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(memoryview(a).cast("B"))
+    return h.hexdigest()
+
+
+def cached_table(kind: str, make, arrays, extra=()) -> np.ndarray:
+    """``make()``, remembered by the content of ``arrays`` (and ``extra``, hashable).
+
+    The per-database tables (sample contexts, neighbour tables) depend on the database's
+    ``os``, ``fn`` and ``phone`` only, not on the targets or the held-out sequences: a
+    training run or a comparison builds hundreds of lattices over one database and reuses
+    them. Keyed by a hash of the array contents (about a millisecond at 90000 samples),
+    so a changed array never serves a stale table; the result is read-only and shared.
+    """
+    key = (kind, _digest(*arrays), tuple(extra))
+    hit = _TABLES.get(key)
+    if hit is None:
+        hit = make()
+        hit.flags.writeable = False
+        _TABLES[key] = hit
+        while len(_TABLES) > TABLE_CACHE_SIZE:
+            _TABLES.pop(next(iter(_TABLES)))
+    else:  # most recently used last
+        _TABLES[key] = _TABLES.pop(key)
+    return hit
 
 
 def neighbour_table(os, fn, deltas) -> np.ndarray:
@@ -114,7 +151,9 @@ class NeighbourTables:
         self._g_col = g_col
         self._f_col = np.asarray(f_col, dtype=Q.dtype)
         self._alpha_c = alpha_c
-        self._nbr = neighbour_table(os, fn, deltas)
+        deltas = np.asarray(deltas, dtype=np.int64)
+        self._nbr = cached_table("neighbours", lambda: neighbour_table(os, fn, deltas),
+                                 (os, fn, deltas))
         self._cache: dict = {}
         #: Rows (candidates of a step) held in the cached tables.
         self.n_rows = 0
@@ -141,8 +180,8 @@ class NeighbourTables:
     def _build(self, i: int) -> None:
         """Tables of the distinct set pairs of steps ``i .. i + SPARSE_STEPS``.
 
-        A few vectorised passes over all those pairs (positions looked up in a dense
-        ``(pairs, N + 1)`` table, built a group of pairs at a time) instead of a handful of
+        A few vectorised passes over all those pairs (positions found by one binary search
+        in the sorted keys of all their previous sets) instead of a handful of
         small numpy calls per step, which would dominate with capped candidate lists. When
         the tables exceed ``SPARSE_ROWS`` rows the oldest are dropped (and rebuilt if asked
         for again).
@@ -166,19 +205,13 @@ class NeighbourTables:
         pa = np.repeat(pid, lenA)
         pb = np.repeat(pid, lenB)
         nb = self._nbr[Bcat]  # (rows, 2p-1); N where the frame does not exist
-        # position lookup through a dense table per group of pairs: slot pair * (N + 1) +
-        # sample holds the sample's position in that pair's previous set (-1: not in it);
-        # slot N of every pair stays -1 for "no such frame"
-        P = np.empty(nb.shape, dtype=np.int64)
-        group = max(1, (1 << 22) // (N + 1))
-        for g0 in range(0, len(keys), group):
-            g1 = min(len(keys), g0 + group)
-            table = np.full((g1 - g0) * (N + 1), -1, dtype=np.int32)
-            sa = slice(offA[g0], offA[g1])
-            table[(pa[sa] - g0) * (N + 1) + Acat[sa]] = np.arange(offA[g1] - offA[g0]) - (
-                offA[pa[sa]] - offA[g0])
-            sb = slice(offB[g0], offB[g1])
-            P[sb] = table[(pb[sb] - g0)[:, None] * (N + 1) + nb[sb]]
+        # position lookup by binary search: every candidate array is sorted by sample index,
+        # so the keys pair * (N + 1) + sample of all the previous sets, concatenated, are
+        # sorted too; "no such frame" (N) is never a candidate. No table of size N per pair.
+        akey = pa * (N + 1) + Acat
+        want = pb[:, None] * (N + 1) + nb
+        k = np.minimum(np.searchsorted(akey, want), len(akey) - 1)
+        P = np.where(akey[k] == want, k - offA[pb][:, None], -1)
         jj, cc_ = np.nonzero(P >= 0)
         # f from the differences of the (centred) features in the search's dtype: no
         # cancellation, unlike the matrix-product form used for all pairs
