@@ -126,3 +126,28 @@ def test_viterbi_with_every_pruning_matches_brute_force(prune_everything, monkey
             lat.path_costs(bpos)["total"], rel=1e-7, abs=1e-9)
     res = check_selector(ViterbiSelector)  # raises on any failure
     assert any(r.status == "passed" for r in res)
+
+
+def test_per_database_tables_are_shared_by_content_and_never_stale():
+    from toolkit.selection import costs, neighbours
+
+    X, os_, fn, ph = _clustered(6)
+    t = Targets([INV.index(p) for p in ("SIL", "AA", "M")], 25.0, INV)
+    a = build_lattice(X, os_, fn, ph, t, CostParams(n=2))
+    b = build_lattice(X.copy(), os_.copy(), fn.copy(), ph.copy(), t, CostParams(n=2))
+    assert a._neighbours._nbr is b._neighbours._nbr  # same content: one table
+    assert not a._neighbours._nbr.flags.writeable
+    deltas = costs.offset_costs(a.params)[0]
+    fn2 = fn.copy()
+    fn2[os_ == 3] += 7  # another database: a recording starting later
+    c = build_lattice(X, os_, fn2, ph, t, CostParams(n=2))
+    assert c._neighbours._nbr is not a._neighbours._nbr
+    np.testing.assert_array_equal(c._neighbours._nbr, neighbours.neighbour_table(os_, fn2,
+                                                                                 deltas))
+    key = [k for k in neighbours._TABLES if k[0] == "contexts"]
+    assert key  # the sample contexts are cached too ...
+    ctx = neighbours.cached_table("contexts", lambda: None, (os_, fn2, ph), (2, INV.index("SIL")))
+    np.testing.assert_array_equal(ctx, costs.sample_context(os_, fn2, ph, 2, INV.index("SIL")))
+    # ... and the same path comes out of a lattice built on cached tables
+    for lat in (a, b):
+        assert ViterbiSelector().select(lat).total == pytest.approx(_dense_viterbi(lat))
