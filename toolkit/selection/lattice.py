@@ -15,9 +15,11 @@ neighbour table rather than a loop over pairs; their ``g`` and charged ``f`` com
 :func:`toolkit.selection.costs.offset_costs` (``f`` from the feature differences, exactly;
 none on a free natural continuation). This is correct because ``0 <= g <= w_p`` and
 ``0 <= charged f <= f``: no pair costs more than ``w_p + f``. The Viterbi step
-(:meth:`Lattice.best_transitions`) is also pruned exactly: a predecessor whose accumulated
-cost plus ``w_p`` already exceeds a known upper bound cannot win, so each candidate is compared
-only with a prefix of the predecessors sorted by accumulated cost. Consecutive targets with
+(:meth:`Lattice.best_transitions`) is also pruned exactly: a predecessor that a cheaper one
+dominates (``acc[k'] + alpha_c f(k', k) <= acc[k]``: by the triangle inequality it can never
+price a jump lower) is dropped, and a predecessor whose accumulated cost plus ``w_p``
+already exceeds a known upper bound cannot win, so each candidate is compared only with a
+prefix of the remaining predecessors sorted by accumulated cost. Consecutive targets with
 the same phone share one candidate set (without ``max_candidates``).
 
 The parts: :mod:`~toolkit.selection.minplus` (the matrix-product distances and the pruned
