@@ -189,14 +189,24 @@ def _undominated(vectors, rows, a, tol: float) -> np.ndarray:
     K = len(a)
     m = min(DOMINATORS, K)
     p = np.argpartition(a, m - 1)[:m] if m < K else np.arange(K)
-    F = vectors.U[rows] @ vectors.Vc[rows[p]].T  # (K, m): (alpha_c f)^2
-    np.maximum(F, 0, out=F)
-    np.sqrt(F, out=F)
-    F += a[p].astype(F.dtype)
-    F[p, np.arange(m)] = np.inf  # a predecessor does not dominate itself
-    low = F.min(axis=1)
-    room = tol + 1e-6 * (1.0 + np.abs(a))
-    return np.flatnonzero(~(low.astype(np.float64) + room <= a))
+    p = p[np.argsort(a[p], kind="stable")]
+    keep = np.arange(K)
+    # two rounds: the cheapest few against everyone, then all the dominators against the
+    # survivors (most are dropped by the first round, for a fraction of the work)
+    for q in (p[:max(1, m // 6)], p):
+        F = vectors.U[rows[keep]] @ vectors.Vc[rows[q]].T  # (alpha_c f)^2
+        np.maximum(F, 0, out=F)
+        np.sqrt(F, out=F)
+        F += a[q].astype(F.dtype)
+        # a predecessor does not dominate itself
+        self_ = np.flatnonzero(np.isin(keep, q))
+        col = np.full(K, -1, dtype=np.int64)
+        col[q] = np.arange(len(q))
+        F[self_, col[keep[self_]]] = np.inf
+        low = F.min(axis=1).astype(np.float64)
+        ak = a[keep]
+        keep = keep[~(low + tol + 1e-6 * (1.0 + np.abs(ak)) <= ak)]
+    return keep
 
 
 def _dense_prefix(vectors, rows, a_sorted, cols, wp, sbest, tol: float):
