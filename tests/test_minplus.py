@@ -5,6 +5,7 @@ The pruning thresholds are lowered so that small lattices go through every prune
 
 import numpy as np
 import pytest
+from toolkit_plugins.viterbi import ViterbiSelector
 
 from toolkit.data.phones import DEFAULT_INVENTORY as INV
 from toolkit.selection import build_lattice, minplus
@@ -16,7 +17,6 @@ from toolkit.testing.selectors import (
     random_lattice,
     reference_concat_costs,
 )
-from toolkit_plugins.viterbi import ViterbiSelector
 
 
 def _clustered(seed, n_seq=16, frames=50, d=5, phones=("SIL", "AA", "M")):

@@ -36,8 +36,12 @@ def db_path(tmp_path_factory):
 def test_bench_lattice_tables(benchmark, db_path, warm):
     from toolkit.data.database import load_database
     from toolkit.features import fit_feature_space
-    from toolkit.selection import CostParams, lattice_from_database, sequence_targets
-    from toolkit.selection import neighbours
+    from toolkit.selection import (
+        CostParams,
+        lattice_from_database,
+        neighbours,
+        sequence_targets,
+    )
 
     db = load_database(db_path)
     space = fit_feature_space(db, "pca", {"n_components": 12}, exclude_os=[0])
