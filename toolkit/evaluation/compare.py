@@ -46,7 +46,7 @@ from toolkit.evaluation.stats import (
     sequences_needed,
     tests_against_best,
 )
-from toolkit.evaluation.variants import fit_spaces, plan_comparison
+from toolkit.evaluation.variants import fit_spaces, illustrated, plan_comparison
 from toolkit.progress import progress as bar
 from toolkit.registry import get_metric
 from toolkit.selection.params import load_params
@@ -184,7 +184,16 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         results["sweep"] = plan.sweep_record()
     results["summary"] = summarise(combos, results["metrics"], cfg["metrics"]["bootstrap"],
                                    cfg["metrics"]["alpha"], cfg["run"]["seed"])
-    results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
+    shown = illustrated(results, cfg["report"]["video_metric"])
+    if shown is None:
+        results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
+    else:
+        keep = {results["combinations"][k]["features"] for k in shown}
+        results["illustrations"] = illustrations(
+            db, {n: sp for n, sp in spaces.items() if n in keep},
+            {ko: p for ko, p in paths.items() if ko[0] in shown}, test_os, cfg)
+        results["illustrations"]["combinations"] = shown
+        results["illustrations"]["of"] = len(results["combinations"])
     results["wall_seconds"] = time.perf_counter() - t_start
     return results
 

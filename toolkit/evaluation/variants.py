@@ -458,3 +458,25 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
         if same != name:
             log(f"  feature space {name}: the same plugin and parameters as {same} (fitted once)")
     return spaces, info
+
+
+#: At most this many combinations are drawn in the trajectory, frame-strip and scatter
+#: figures and tiled in the videos; a sweep's others are in its tables and sweep figures.
+ILLUSTRATED = 6
+
+
+def illustrated(results: dict, metric: str, limit: int = ILLUSTRATED) -> list | None:
+    """The combinations the illustrations show when there are more than ``limit``: the
+    ``limit`` best by ``metric`` (the report's video metric) among those that have a
+    mean, in the results' order; None when all are shown (or nothing ranks them)."""
+    keys = [k for k, c in results["combinations"].items() if c["status"] == "ok"]
+    if len(keys) <= limit:
+        return None
+    meta = (results.get("metrics") or {}).get(metric)
+    means = results["summary"]["means"]
+    have = {k: means.get(k, {}).get(metric, {}).get("mean") for k in keys}
+    have = {k: v for k, v in have.items() if v is not None and v == v}
+    if not meta or not meta["direction"] or not have:
+        return keys[:limit]
+    best = sorted(have, key=lambda k: -meta["direction"] * have[k])[:limit]
+    return [k for k in keys if k in best]

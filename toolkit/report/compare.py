@@ -18,6 +18,7 @@ from pathlib import Path
 from toolkit.evaluation.results import metric_names
 from toolkit.files import write_bytes_atomic, write_text_atomic
 from toolkit.report.page import fig_png, fmt, html_page, html_table, md_table
+from toolkit.report.sweep import has_variants, sweep_figures, sweep_lines, variant_rows
 from toolkit.report.videos import (
     Videos,
     compare_videos,
@@ -135,9 +136,12 @@ def figures(res) -> dict:
     # metric bar charts with 95% CIs
     metrics = _scored_metrics(res, combos)
     if metrics and combos:
-        ncol = 4
+        # many combinations (a sweep): fewer, wider panels, so the names stay readable
+        ncol = 4 if len(combos) <= 8 else 2 if len(combos) <= 20 else 1
+        wide = max(4.2, 0.32 * len(combos) + 1.5) if ncol < 4 else 4.2
         nrow = int(np.ceil(len(metrics) / ncol))
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(wide * ncol, (3.2 if ncol == 4 else 4.4)
+                                                     * nrow), squeeze=False)
         for ax, m in zip(axes.flat, metrics):
             ks = [k for k in combos if m in means[k]]
             mu = np.array([means[k][m]["mean"] if means[k][m]["mean"] is not None else np.nan
@@ -166,8 +170,12 @@ def figures(res) -> dict:
         figs["metrics"] = (fig_png(fig), "Metric means over the test sequences every combination "
                            "completed, with BCa bootstrap 95% confidence intervals (colour: "
                            "feature space, hatching: selector).")
+    figs.update(sweep_figures(res))
 
     ill = res.get("illustrations") or {}
+    subset = (f" (the {len(ill['combinations'])} best of {ill['of']} combinations by "
+              f"{(res.get('config') or {}).get('report', {}).get('video_metric')})"
+              if ill.get("combinations") else "")
     # recorded vs synthesised mouth height
     if ill.get("synthesised_height"):
         fps = ill["fps"]
@@ -199,7 +207,7 @@ def figures(res) -> dict:
                      fontsize=10, pad=26)
         ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
         figs["trajectory"] = (fig_png(fig), "Recorded versus synthesised mouth height of one "
-                              "test sequence, with its phones.")
+                              f"test sequence, with its phones{subset}.")
 
     # frame strips (the source's Fig. 6)
     strip = ill.get("strip")
@@ -231,13 +239,17 @@ def figures(res) -> dict:
                      f"{ill['sequence']}: phone and frame above, source sequence:frame of each "
                      "selected sample below", fontsize=9)
         fig.tight_layout()
-        figs["strips"] = (fig_png(fig), "Recorded and synthesised mouths, frame by frame.")
+        figs["strips"] = (fig_png(fig), f"Recorded and synthesised mouths, frame by frame{subset}.")
 
     # embedding scatter (the source's Fig. 3)
     sc = ill.get("scatter") or {}
     if sc:
-        fig, axes = plt.subplots(1, len(sc), figsize=(5.2 * len(sc), 4.6), squeeze=False)
-        for ax, (fname, d) in zip(axes[0], sorted(sc.items())):
+        ncol = min(4, len(sc))
+        nrow = int(np.ceil(len(sc) / ncol))
+        fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.6 * nrow), squeeze=False)
+        for ax in list(axes.flat)[len(sc):]:
+            ax.axis("off")
+        for ax, (fname, d) in zip(axes.flat, sorted(sc.items())):
             vis = np.array(d["viseme"])
             x, y = np.array(d["x"], float), np.array(d["y"], float)
             for v, col in VISEME_COLOURS.items():
@@ -247,19 +259,22 @@ def figures(res) -> dict:
             ax.set_title(f"{fname}: first two coordinates", fontsize=10)
             ax.set_xlabel(d["columns"][0] if d.get("columns") else "1")
             ax.set_ylabel(d["columns"][1] if d.get("columns") else "2")
-        axes[0][-1].legend(fontsize=7, markerscale=3, loc="center left", bbox_to_anchor=(1, 0.5))
+        list(axes.flat)[len(sc) - 1].legend(fontsize=7, markerscale=3, loc="center left",
+                                            bbox_to_anchor=(1, 0.5))
         fig.tight_layout()
-        figs["scatter"] = (fig_png(fig), "Every feature space's first two coordinates, one "
-                           "point per sample, coloured by viseme class.")
+        figs["scatter"] = (fig_png(fig), ("Every feature space's" if not subset else
+                                          "The feature spaces'") + " first two coordinates, one "
+                           f"point per sample, coloured by viseme class{subset}.")
 
     # cost breakdown per combination
     costs = {k: res["combinations"][k]["cost"] for k in combos if res["combinations"][k]["cost"]}
     if costs:
-        cp = res["cost_params"]
         ks = sorted(costs)
-        tc = np.array([cp["alpha_t"] * costs[k]["tc"] for k in ks])
-        g = np.array([cp["alpha_c"] * costs[k]["g"] for k in ks])
-        f = np.array([cp["alpha_c"] * costs[k]["f"] for k in ks])
+        # each combination's own cost setting where a sweep varies it
+        cp = {k: res["combinations"][k].get("cost_params") or res["cost_params"] for k in ks}
+        tc = np.array([cp[k]["alpha_t"] * costs[k]["tc"] for k in ks])
+        g = np.array([cp[k]["alpha_c"] * costs[k]["g"] for k in ks])
+        f = np.array([cp[k]["alpha_c"] * costs[k]["f"] for k in ks])
         fig, ax = plt.subplots(figsize=(max(5, 1.1 * len(ks) + 2), 3.8))
         x = np.arange(len(ks))
         ax.bar(x, tc, label="alpha_t * TC (target)", color="#4c72b0")
@@ -405,6 +420,10 @@ VS_BEST_HEAD = ["metric", "best", "other", "n", "non-zero", "median best - other
 PAIRS_HEAD = ["metric", "a", "b", "n", "non-zero", "median a - b", "p",
               "p (Holm, all pairs)", "significant"]
 FAILED_METRICS_HEAD = ["combination", "sequence", "metric", "error"]
+VARIANTS_TEXT = ("The feature spaces, selectors and cost settings the combinations are named "
+                 "after: each name's plugin and the parameters it was given (the plugin's "
+                 "defaults for the rest). The same plugin and parameters under two names are "
+                 "fitted and selected once.")
 VS_BEST_TEXT = ("Each combination against the best one, per metric: two-sided paired Wilcoxon "
                 "signed-rank test over the test sequences (n pairs; zero differences are "
                 "dropped, so the test uses the non-zero ones), Holm-adjusted over the k - 1 "
@@ -431,8 +450,10 @@ def _sections(res):
         f"`{corpus['content_hash'][:16]}`.",
         f"Test sequences ({len(res['split']['test'])}, held out of the candidates and of every "
         f"feature fit): {', '.join(res['split']['test'])}.",
-        "Cost parameters: " + ", ".join(f"{k}={v}" for k, v in res["cost_params"].items()) + ".",
-    ]
+        "Cost parameters: " + ", ".join(f"{k}={v}" for k, v in res["cost_params"].items())
+        + (" (the swept ones as each combination's name says)." if (res.get("variants") or {})
+           .get("costs") else "."),
+    ] + sweep_lines(res)
     if res.get("allow_own"):
         intro.append("**Sanity run: each test sequence's own frames were allowed as candidates.**")
     vs_best = []
@@ -447,6 +468,7 @@ def _sections(res):
     failed = [[k, c["error"]] for k, c in res["combinations"].items() if c["status"] != "ok"]
     header, rows = summary_rows(res)
     return {"intro": intro, "summary": (header, [better_row(res, header[1:])] + rows),
+            "variants": variant_rows(res) if has_variants(res) else None,
             "notes": statistics_notes(res), "ci": ci_rows(res), "vs_best": vs_best,
             "pairs": pairs, "failed": failed}
 
@@ -457,6 +479,8 @@ def render_markdown(res, fig_names: dict, vids: Videos | None = None) -> str:
     md += ["## Summary", "", legend(res).replace("* best", "`*` best").replace(
         "; ~ not", "; `~` not"), ""] + [f"{x}" for x in sec["notes"]] + [""]
     md += [md_table(*sec["summary"]), ""]
+    if sec["variants"]:
+        md += ["## Variants", "", VARIANTS_TEXT, "", md_table(*sec["variants"]), ""]
     if vids is not None:
         md += markdown_section(vids)
     md += ["## Means with BCa bootstrap 95% confidence intervals", "",
@@ -500,6 +524,9 @@ def render_html(res, figs: dict, vids: Videos | None = None, embed: bool = True)
             "<h2>Summary</h2>", f"<p>{marks}</p>"]
     body += [f'<p class="note">{e(x)}</p>' for x in sec["notes"]]
     body += [html_table(*sec["summary"], "summary")]
+    if sec["variants"]:
+        body += ["<h2>Variants</h2>", f'<p class="note">{e(VARIANTS_TEXT)}</p>',
+                 html_table(*sec["variants"])]
     if vids is not None:
         body += html_section(vids, embed)
     body += ["<h2>Means with BCa bootstrap 95% confidence intervals</h2>",

@@ -195,8 +195,11 @@ def compare_videos(res, db, out_dir, *, log=None) -> Videos:
     per = res["combinations"][best]["sequences"]
     picks = spread({s: m.get(metric) for s, m in per.items() if m.get("status", "ok") == "ok"},
                    cfg["videos"], meta["direction"])
+    # a sweep's many combinations: the ones its illustrations show (the best few)
+    shown = (res.get("illustrations") or {}).get("combinations")
     combos = [k for k, c in res["combinations"].items()
-              if any("selected" in m for m in c["sequences"].values())]
+              if any("selected" in m for m in c["sequences"].values())
+              and (shown is None or k in shown)]
     if not picks or not combos:
         return Videos(note="No videos: the results store no selected samples (results from an "
                       "older toolkit; rerun `toolkit compare`).")
@@ -222,7 +225,10 @@ def compare_videos(res, db, out_dir, *, log=None) -> Videos:
     out.note = (f"{len(out.videos)} of the {n_test} test sequences, spread over their ranking "
                 f"by {meta['label']} ({metric}) of the best combination, {best}: "
                 f"{', '.join(v.rank for v in out.videos)}. Each video shows the recording and "
-                f"every combination side by side on the database's background face, "
+                + ("every combination" if shown is None else
+                   f"the {len(combos)} best of the {res['illustrations']['of']} combinations "
+                   f"by {metric}")
+                + " side by side on the database's background face, "
                 f"{_sound(out.videos)}; under each tile, the phone and source "
                 "sequence:frame of the sample it shows.")
     return out
