@@ -256,3 +256,15 @@ def test_compare_sweep_from_the_command_line(tmp_path, small_corpus_path, capsys
     assert res["sweep"]["mode"] == "zip"
     html = (out / "report.html").read_text()
     assert "pca[n_components=4]/greedy/alpha_c=0.5" in html
+    assert "<h2>Variants</h2>" in html and "Sweep (zip" in html
+    for path in ("features.pca.n_components", "costs.alpha_c"):
+        assert (out / "figures" / f"sweep-{path}.png").stat().st_size > 10000
+        assert f'alt="sweep-{path}"' in html
+    md = (out / "report.md").read_text()
+    assert "| pca[n_components=8] | feature space | pca | n_components=8 | [sweep] |" in md
+    assert "| alpha_c=2 | cost setting | [costs] | alpha_c=2 | [sweep] |  |" in md
+    import csv
+
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert {(r["features"], r["costs"]) for r in rows} == {("pca[n_components=4]", "alpha_c=0.5"),
+                                                          ("pca[n_components=8]", "alpha_c=2")}

@@ -127,7 +127,9 @@ def write_results(results: dict, out_dir) -> Path:
 def results_csv(results: dict) -> str:
     """One row per combination and test sequence, every metric a column.
 
-    For a training run: one row per test sequence and parameter set (trained, default).
+    A sweep of cost parameters adds a ``costs`` column after ``selector``: the cost setting
+    of the combination (``alpha_c=0.1``). For a training run: one row per test sequence and
+    parameter set (trained, default).
     """
     import csv
 
@@ -146,17 +148,22 @@ def results_csv(results: dict) -> str:
                     row.append(f"{v:.6g}" if isinstance(v, float) else v)
                 w.writerow(row)
         return buf.getvalue()
+    swept_costs = any(c.get("costs") for c in results["combinations"].values())
+    if swept_costs:
+        cols.insert(2, "costs")
     w.writerow(cols)
+    lead = 5 if swept_costs else 4
     for c in results["combinations"].values():
+        head = [c["features"], c["selector"]] + ([c.get("costs") or ""] if swept_costs else [])
         for seq, m in c["sequences"].items():
-            row = [c["features"], c["selector"], seq, m.get("status", "ok")]
-            for k in cols[4:-1]:
+            row = head + [seq, m.get("status", "ok")]
+            for k in cols[lead:-1]:
                 v = m.get(k, "")
                 row.append(f"{v:.6g}" if isinstance(v, float) else v)
             row.append(m.get("error") or _metric_errors(m))
             w.writerow(row)
         if not c["sequences"]:
-            w.writerow([c["features"], c["selector"], "", c["status"]] + [""] * (len(cols) - 5)
+            w.writerow(head + ["", c["status"]] + [""] * (len(cols) - lead - 1)
                        + [c["error"] or ""])
     return buf.getvalue()
 

@@ -49,7 +49,7 @@ def variant_rows(res):
     """(header, rows) of the table of variants: name, kind, plugin, parameters, and how it
     was fitted (the same parameters as another name: fitted once)."""
     var = res.get("variants") or {}
-    header = ["name", "kind", "plugin", "parameters", "note"]
+    header = ["name", "kind", "plugin", "parameters", "defined by", "fit"]
     rows = []
     for group, kind in (("features", "feature space"), ("selectors", "selector")):
         for name, v in (var.get(group) or {}).items():
@@ -64,10 +64,12 @@ def variant_rows(res):
                 elif fi:
                     note = "cached" if fi.get("cache_hit") else \
                         f"fitted in {fmt(float(fi.get('fit_seconds', 0.0)))} s"
-            rows.append([name, kind, v["plugin"], params, note or v["source"]])
+            by = {"plugin": "plugin", "variant": f"[{group}.variants.{name}]",
+                  "sweep": "[sweep]"}.get(v["source"], v["source"])
+            rows.append([name, kind, v["plugin"], params, by, note])
     for label, over in (var.get("costs") or {}).items():
         rows.append([label, "cost setting", "[costs]",
-                     ", ".join(f"{k}={_text(x)}" for k, x in over.items()), "sweep"])
+                     ", ".join(f"{k}={_text(x)}" for k, x in over.items()), "[sweep]", ""])
     return header, rows
 
 
