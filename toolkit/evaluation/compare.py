@@ -9,6 +9,12 @@ confidence intervals and paired tests against the best combination
 :mod:`toolkit.evaluation.results` writes as ``results.json`` and ``results.csv``; the reports
 are rendered from that file alone (:mod:`toolkit.report`).
 
+The feature spaces and selectors are *variants* (:mod:`toolkit.evaluation.variants`): a
+plugin name, a named ``[features.variants.NAME]`` / ``[selectors.variants.NAME]``, or the
+points of a ``[sweep]``, which may also vary the cost setting; combinations are keyed by the
+variants' names (``features/selector``, plus ``/costs`` where a sweep varies them). The same
+plugin and parameters under two names are fitted and selected once.
+
 The metrics are plugins (:mod:`toolkit.evaluation.metrics`): ``[metrics] names`` chooses
 them, by default every installed metric whose needs the database meets. A combination that
 fails (a plugin raises, memory runs out) is recorded with its error and the others go on;
