@@ -137,8 +137,8 @@ def figures(res) -> dict:
     metrics = _scored_metrics(res, combos)
     if metrics and combos:
         # many combinations (a sweep): fewer, wider panels, so the names stay readable
-        ncol = 4 if len(combos) <= 8 else 2 if len(combos) <= 20 else 1
-        wide = max(4.2, 0.32 * len(combos) + 1.5) if ncol < 4 else 4.2
+        ncol = 4 if len(combos) <= 8 else 2
+        wide = max(4.2, 0.3 * len(combos) + 1.0) if ncol < 4 else 4.2
         nrow = int(np.ceil(len(metrics) / ncol))
         fig, axes = plt.subplots(nrow, ncol, figsize=(wide * ncol, (3.2 if ncol == 4 else 4.4)
                                                      * nrow), squeeze=False)
@@ -157,16 +157,18 @@ def figures(res) -> dict:
                 ax.bar(x[i], mu[i], color=fcol[c["features"]], hatch=hatches[c["selector"]],
                        edgecolor="black", linewidth=0.5)
             ax.errorbar(x, mu, yerr=err, fmt="none", ecolor="black", capsize=3)
-            ax.set_xticks(x, ks, rotation=35, ha="right", fontsize=8)
+            ax.set_xticks(x, ks, rotation=35 if ncol == 4 else 55, ha="right",
+                          fontsize=8 if ncol == 4 else 7, rotation_mode="anchor")
             d = res["metrics"][m]["direction"]
             arrow = " (higher better)" if d > 0 else " (lower better)" if d < 0 else ""
             ax.set_title(res["metrics"][m]["label"] + arrow, fontsize=9)
             ax.tick_params(axis="y", labelsize=8)
         for ax in list(axes.flat)[len(metrics):]:
             ax.axis("off")
+        top = 1 - 0.45 / fig.get_figheight()  # room for the title, in inches
         fig.suptitle("Means over the common test sequences with BCa bootstrap 95% confidence "
-                     "intervals", fontsize=11)
-        fig.tight_layout()
+                     "intervals", fontsize=11, y=1 - 0.12 / fig.get_figheight(), va="top")
+        fig.tight_layout(rect=(0, 0, 1, top))
         figs["metrics"] = (fig_png(fig), "Metric means over the test sequences every combination "
                            "completed, with BCa bootstrap 95% confidence intervals (colour: "
                            "feature space, hatching: selector).")
