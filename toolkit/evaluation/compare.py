@@ -9,6 +9,12 @@ confidence intervals and paired tests against the best combination
 :mod:`toolkit.evaluation.results` writes as ``results.json`` and ``results.csv``; the reports
 are rendered from that file alone (:mod:`toolkit.report`).
 
+The feature spaces and selectors are *variants* (:mod:`toolkit.evaluation.variants`): a
+plugin name, a named ``[features.variants.NAME]`` / ``[selectors.variants.NAME]``, or the
+points of a ``[sweep]``, which may also vary the cost setting; combinations are keyed by the
+variants' names (``features/selector``, plus ``/costs`` where a sweep varies them). The same
+plugin and parameters under two names are fitted and selected once.
+
 The metrics are plugins (:mod:`toolkit.evaluation.metrics`): ``[metrics] names`` chooses
 them, by default every installed metric whose needs the database meets. A combination that
 fails (a plugin raises, memory runs out) is recorded with its error and the others go on;
@@ -46,7 +52,7 @@ from toolkit.evaluation.stats import (
     sequences_needed,
     tests_against_best,
 )
-from toolkit.evaluation.variants import fit_spaces, plan_comparison
+from toolkit.evaluation.variants import fit_spaces, illustrated, plan_comparison
 from toolkit.progress import progress as bar
 from toolkit.registry import get_metric
 from toolkit.selection.params import load_params
@@ -184,7 +190,16 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         results["sweep"] = plan.sweep_record()
     results["summary"] = summarise(combos, results["metrics"], cfg["metrics"]["bootstrap"],
                                    cfg["metrics"]["alpha"], cfg["run"]["seed"])
-    results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
+    shown = illustrated(results, cfg["report"]["video_metric"])
+    if shown is None:
+        results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
+    else:
+        keep = {results["combinations"][k]["features"] for k in shown}
+        results["illustrations"] = illustrations(
+            db, {n: sp for n, sp in spaces.items() if n in keep},
+            {ko: p for ko, p in paths.items() if ko[0] in shown}, test_os, cfg)
+        results["illustrations"]["combinations"] = shown
+        results["illustrations"]["of"] = len(results["combinations"])
     results["wall_seconds"] = time.perf_counter() - t_start
     return results
 
