@@ -23,6 +23,7 @@ import numpy as np
 
 from toolkit.errors import MissingDependencyError, PluginError
 from toolkit.features import FeatureExtractor
+from toolkit.features.preprocessing import box_sums
 from toolkit.files import atomic_path
 from toolkit.progress import progress
 
@@ -121,7 +122,7 @@ class AutoencoderFeatures(FeatureExtractor):
     """
 
     name = "autoencoder"
-    version = "1"
+    version = "2"
 
     def __init__(self, n_components=12, image_size=32, channels=(8, 16, 32), epochs=10,
                  batch_size=128, learning_rate=2e-3, n_threads=1, random_state=0):
@@ -138,16 +139,46 @@ class AutoencoderFeatures(FeatureExtractor):
         return max(1, int(self.n_threads or 1))
 
     def _prepare(self, torch, images):
-        """uint8 (n, h, w, 3) -> float32 tensor (n, 3, s, s) in [0, 1], resized by area."""
-        x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
-        out = []
+        """uint8 (n, h, w, 3) -> a compact (n, 3, s, s) tensor and the factor that scales
+        it to [0, 1].
+
+        When ``h`` and ``w`` are multiples of ``s`` (at most 16 times it), the exact area
+        averages are kept as uint16 block sums (:func:`toolkit.features.preprocessing.box_sums`:
+        60000 images of 32 x 32 are 368 MB, against 737 MB as float32), and each batch
+        becomes float only when it is used; otherwise the float32 area-resized images,
+        written chunk by chunk into one tensor.
+        """
+        n, h, w = images.shape[:3]
         size = int(self.image_size)
-        for start in range(0, len(x), 1024):  # bounds the float copy of the full-size images
-            part = x[start:start + 1024].float().div_(255.0)
-            if part.shape[-2:] != (size, size):
-                part = torch.nn.functional.interpolate(part, size=(size, size), mode="area")
-            out.append(part)
-        return torch.cat(out).contiguous()
+        f = h // size
+        if h == w and h % size == 0 and 1 <= f <= 16:
+            sums = box_sums(images, f)  # (n, s, s, 3) uint16, chunked
+            # torch has no uint16 arithmetic everywhere: int32 would double it, so the
+            # sums stay uint16 in numpy and batches are taken from there
+            return np.ascontiguousarray(sums.transpose(0, 3, 1, 2)), 1.0 / (255.0 * f * f)
+        out = torch.empty((n, 3, size, size), dtype=torch.float32)
+        for start in range(0, n, 1024):  # bounds the float copy of the full-size images
+            part = torch.from_numpy(np.ascontiguousarray(images[start:start + 1024]))
+            part = part.permute(0, 3, 1, 2).float().div_(255.0)
+            out[start:start + len(part)] = torch.nn.functional.interpolate(
+                part, size=(size, size), mode="area")
+        return out.numpy(), 1.0
+
+    @staticmethod
+    def _batch(torch, compact, scale, index, mean=None):
+        """Rows ``index`` of a compact tensor as float32 in [0, 1], minus ``mean``."""
+        part = torch.from_numpy(compact[index].astype(np.float32, copy=False))
+        if scale != 1.0:
+            part = part.mul_(float(scale))
+        return part if mean is None else part.sub_(mean)
+
+    @classmethod
+    def _mean(cls, torch, compact, scale):
+        total = torch.zeros((1,) + compact.shape[1:], dtype=torch.float64)
+        for start in range(0, len(compact), 1024):
+            part = cls._batch(torch, compact, scale, slice(start, start + 1024))
+            total += part.sum(dim=0, keepdim=True, dtype=torch.float64)
+        return (total / len(compact)).float()
 
     def _fit(self, images):
         torch = _import_torch()
@@ -158,9 +189,8 @@ class AutoencoderFeatures(FeatureExtractor):
             raise ValueError(f"channels must give 3 layer widths, got {self.channels!r}")
         seed = self._rng_seed()
         with _reproducible(torch, seed, self._threads()):
-            x = self._prepare(torch, images)
-            mean = x.mean(dim=0, keepdim=True)
-            x -= mean
+            x, scale = self._prepare(torch, images)
+            mean = self._mean(torch, x, scale)
             encoder, decoder = build_networks(int(self.n_components), self.channels, size)
             params = list(encoder.parameters()) + list(decoder.parameters())
             opt = torch.optim.Adam(params, lr=float(self.learning_rate))
@@ -168,10 +198,10 @@ class AutoencoderFeatures(FeatureExtractor):
             bs = max(1, int(self.batch_size))
             self.loss_curve_ = []
             for _ in progress(range(int(self.epochs)), desc="autoencoder epochs", unit="epoch"):
-                order = torch.randperm(len(x), generator=gen)
+                order = torch.randperm(len(x), generator=gen).numpy()
                 total = 0.0
                 for start in range(0, len(x), bs):
-                    batch = x[order[start:start + bs]]
+                    batch = self._batch(torch, x, scale, order[start:start + bs], mean)
                     opt.zero_grad(set_to_none=True)
                     loss = torch.nn.functional.mse_loss(decoder(encoder(batch)), batch)
                     loss.backward()
@@ -187,8 +217,10 @@ class AutoencoderFeatures(FeatureExtractor):
     def _transform(self, images):
         torch = _import_torch()
         with _reproducible(torch, 0, self._threads()), torch.no_grad():
-            x = self._prepare(torch, images) - torch.from_numpy(self.mean_)[None]
-            return torch.cat([self.encoder_(x[s:s + 1024])
+            x, scale = self._prepare(torch, images)
+            mean = torch.from_numpy(self.mean_)[None]
+            return torch.cat([self.encoder_(self._batch(torch, x, scale, slice(s, s + 1024),
+                                                        mean))
                               for s in range(0, len(x), 1024)]).double().numpy()
 
     def reconstruct(self, images) -> np.ndarray:

@@ -17,6 +17,7 @@ cannot leave a constant component in the result.
 
 from __future__ import annotations
 
+import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
@@ -60,7 +61,7 @@ def reconstruction_operator(weights, indices):
 
 
 def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: float = 1e-9,
-                        max_iter: int = 300, random_state: int = 0):
+                        max_iter: int = 300, random_state: int = 0, timings=None):
     """Bottom eigenvectors of ``M = a^T a`` orthogonal to the constant vector.
 
     Parameters
@@ -74,6 +75,9 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
         should it break down, the dense solver up to
         ``DENSE_FALLBACK_MAX`` samples); 'dense': LAPACK on the dense ``M`` (exact, O(n^3)).
     tol, max_iter : LOBPCG's tolerance and iteration limit.
+    timings : dict, optional
+        Receives the seconds of the 'factorisation' (the preconditioner) and of the
+        'eigensolver' (the iterations or LAPACK, and the final rotation).
 
     Returns
     -------
@@ -83,6 +87,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     """
     from scipy import sparse
 
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
     a = sparse.csc_matrix(a)
     m = (a.T @ a).tocsr()
     n = m.shape[0]
@@ -93,7 +99,7 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     if solver == "lobpcg" and n > DENSE_BELOW:
         try:
             vecs = _lobpcg(a, m, n_components, tol=tol, max_iter=max_iter,
-                           seed=random_state)
+                           seed=random_state, timings=timings)
         except (ValueError, np.linalg.LinAlgError) as e:
             # LOBPCG's Rayleigh-Ritz step can break down on (near-)degenerate spectra
             if n > DENSE_FALLBACK_MAX:
@@ -116,6 +122,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     out = basis @ rot
     # a fixed sign per coordinate, so that equal inputs give equal outputs
     signs = np.sign(out[np.argmax(np.abs(out), axis=0), np.arange(n_components)])
+    timings["eigensolver"] = (timings.get("eigensolver", 0.0) + time.perf_counter() - t0
+                              - timings.get("factorisation", 0.0))
     return out * signs, vals
 
 
@@ -182,7 +190,7 @@ def preconditioner_lu(a, shift: float = 1e-6):
     return solve
 
 
-def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
+def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int, timings: dict):
     """``k`` bottom eigenvectors of ``m = a^T a`` orthogonal to the constant vector, by
     LOBPCG with an LU preconditioner."""
     from scipy.sparse.linalg import LinearOperator, lobpcg
@@ -190,7 +198,9 @@ def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
     n = m.shape[0]
     # a is singular (a @ 1 = 0); the small shift makes it invertible without moving the
     # preconditioner far from m^-1 on the wanted eigenvectors
+    t0 = time.perf_counter()
     solve = preconditioner_lu(a, 1e-6)
+    timings["factorisation"] = time.perf_counter() - t0
     one = np.full((n, 1), 1 / np.sqrt(n))
 
     def deflate(x):

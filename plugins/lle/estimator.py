@@ -13,6 +13,7 @@ the training images' block sums.
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
@@ -35,6 +36,18 @@ from toolkit_plugins.lle.neighbours import (
     query_blocks,
     weights_from_gram,
 )
+
+
+class _Clock:
+    """Adds the seconds since the last call to ``timings[stage]``."""
+
+    def __init__(self, timings):
+        self.timings, self.last = timings, time.perf_counter()
+
+    def __call__(self, stage):
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - self.last
+        self.last = now
 
 
 class DisconnectedGraphError(ToolkitError, ValueError):
@@ -127,6 +140,9 @@ class LLEFeatures(FeatureExtractor):
     part_share_ : ndarray of shape (n_components,)
         Per coordinate, the share of its variance that the graph parts explain
         (:func:`part_share`; 1: a part indicator; all 0 for a connected graph).
+    fit_timings_ : dict
+        Seconds per stage of the fit (box filter, pca, pca candidates, blocks, exact
+        neighbours, weights, graph, factorisation, eigensolver, out of sample).
     fit_notes_ : list of str
         What the fit did beyond the usual, for the fit summary (`toolkit features fit`
         prints it): the joining of a disconnected graph and how far the coordinates still
@@ -189,7 +205,10 @@ class LLEFeatures(FeatureExtractor):
             raise ValueError(f"n_candidates={self.n_candidates} must exceed "
                              f"n_neighbors={k}")
         seed = self._rng_seed()
+        self.fit_timings_ = timings = {}
+        clock = _Clock(timings)
         sums, self.scale_ = self._sums(images)
+        clock("box filter")
         p = int(self.pca_components or 0)
         if p and p < min(n, sums.shape[1]):
             small = downscale(images, int(self.downscale or 1))
@@ -203,21 +222,29 @@ class LLEFeatures(FeatureExtractor):
         else:
             self.pca_mean_ = self.pca_components_ = None
         z = self._project(sums)
+        clock("pca")
         rng = np.random.default_rng(seed)
         land = np.arange(n) if n_land == n else np.sort(rng.choice(n, n_land, replace=False))
         zl, sl = z[land], sums[land]
         self.nn_ = NearestNeighbors().fit(zl)
         c = min(n_land, int(self.n_candidates) + 1)  # + 1: each sample finds itself
         dz, cand = self.nn_.kneighbors(zl, n_neighbors=c)
+        clock("pca candidates")
         blocks = query_blocks(cand, graph=True)
+        clock("blocks (metis)")
         ind, self.certified_fraction_ = exact_neighbours(
             sl, zl, sl, self.nn_, k, c, self.scale_, self_index=np.arange(n_land),
             blocks=blocks, candidates=(dz, cand))
+        clock("exact neighbours")
         w = weights_from_gram(local_grams(sl, sl, ind, self.scale_, blocks), float(self.reg))
+        clock("weights")
         ind, w = self._join_components(ind, w, zl, sl, n_land)
         a = reconstruction_operator(w, ind)
+        clock("graph")
         y, vals = bottom_eigenvectors(a, int(self.n_components), solver=self.eigen_solver,
-                                      tol=float(self.tol), random_state=seed)
+                                      tol=float(self.tol), random_state=seed,
+                                      timings=timings)
+        clock.last = time.perf_counter()
         if self.n_graph_components_ > 1:
             self.part_share_ = part_share(y, graph_components(ind[:, :k])[1])
             split = np.flatnonzero(self.part_share_ >= 0.9)
@@ -237,6 +264,7 @@ class LLEFeatures(FeatureExtractor):
         rest = np.setdiff1d(np.arange(n), land)
         if rest.size:
             embedding[rest] = self._map(sums[rest], z[rest])
+            clock("out of sample")
         self.embedding_ = embedding
         return self
 

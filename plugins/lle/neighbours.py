@@ -199,34 +199,39 @@ def _brute_force(q_sums, rows, t_sums, k, scale, exclude):
     return best_i
 
 
-def local_grams(q_sums, t_sums, neighbours, scale: float, blocks):
+def local_grams(q_sums, t_sums, neighbours, scale: float, blocks=None, *, chunk: int = 256):
     """Gram matrices of every query's neighbour differences, in the box-filtered pixels.
 
-    Per block, one product of the union ``V`` of its neighbours with itself and with the
-    queries gives ``G_i[j, l] = <v_j, v_l> - <q_i, v_j> - <q_i, v_l> + <q_i, q_i>`` (all
-    relative to the block's mean, which keeps float32 accurate to about 1e-5 here).
+    ``G_i = D_i D_i^T`` with ``D_i`` the differences of query ``i``'s neighbours from it,
+    taken exactly on the integer block sums and multiplied in float32, ``chunk`` queries
+    at a time (one batched product each: ``k^2`` inner products per query, where a product
+    over the union of a block's neighbours would take the square of that union).
+
+    Parameters
+    ----------
+    q_sums, t_sums : ndarray of shape (n_q, p), (n_t, p), uint16
+    neighbours : ndarray of shape (n_q, k), int
+    scale : float
+        Times the sums: pixel values.
+    blocks : ignored
+        Kept for callers that pass :func:`query_blocks`; the products no longer need them.
 
     Returns
     -------
     ndarray of shape (n_q, k, k), float64
     """
+    del blocks
     n_q, k = neighbours.shape
     gram = np.empty((n_q, k, k), np.float64)
-    for b in blocks:
-        union = np.unique(neighbours[b])
-        centre = (q_sums[b].mean(axis=0) * scale).astype(np.float32)
-        a = _rows_f32(q_sums, b, scale, centre)
-        v = _rows_f32(t_sums, union, scale, centre)
-        vv = (v @ v.T).astype(np.float64)
-        qv = (a @ v.T).astype(np.float64)
-        qq = np.einsum("ij,ij->i", a, a).astype(np.float64)
-        pos = np.searchsorted(union, neighbours[b])
-        cross = np.take_along_axis(qv, pos, axis=1)
-        gram[b] = (vv[pos[:, :, None], pos[:, None, :]] - cross[:, :, None]
-                   - cross[:, None, :] + qq[:, None, None])
+    for s in range(0, n_q, chunk):
+        nb = neighbours[s:s + chunk]
+        # integer differences: exact (|d| < 2^16), then float32 for the products
+        d = t_sums[nb].astype(np.int32)
+        d -= q_sums[s:s + chunk, None, :].astype(np.int32)
+        d = d.astype(np.float32)
+        gram[s:s + chunk] = np.matmul(d, d.transpose(0, 2, 1))
+    gram *= float(scale) ** 2
     return gram
-
-
 
 
 def graph_components(neighbours):

@@ -7,7 +7,15 @@ printed tables). Each fit runs in a fresh subprocess, so that its peak resident 
 (``ru_maxrss``: numpy and torch allocate outside tracemalloc's view) is its own; the peak
 includes the interpreter, the libraries and the loaded database images (reported separately
 as ``base``). The database is ``$TOOLKIT_BENCH_DB``, else ``/tmp/bi20k.h5``, else the
-built-in speaker generated once into ``~/.cache/toolkit/bench/``.
+built-in speaker generated once into ``~/.cache/toolkit/bench/``; ``$TOOLKIT_BENCH_DB`` may
+list several (comma-separated), and each size then reads the first with enough samples.
+The sizes are ``$TOOLKIT_BENCH_SIZES`` (default ``5000,20000``); after the fits, one table
+prints every plugin's time and peak memory side by side with the growth exponent between
+consecutive sizes, and LLE's time per stage (neighbours, weights, factorisation,
+eigensolver). For the three sizes of issue 19::
+
+    TOOLKIT_BENCH_DB=bi20k.h5,bi60k.h5,bi90k.h5 TOOLKIT_BENCH_SIZES=20000,60000,90000 \
+        pytest tests/benchmarks/test_bench_features.py --benchmarks -s -k "fit"
 """
 
 from __future__ import annotations
@@ -22,18 +30,37 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SIZES = (5000, 20000)
+#: Training sizes of the fit benchmark: ``$TOOLKIT_BENCH_SIZES`` (comma-separated, e.g.
+#: ``20000,60000,90000``), else 5000 and 20000.
+SIZES = tuple(int(x) for x in os.environ.get("TOOLKIT_BENCH_SIZES", "5000,20000").split(",")
+              if x.strip())
 #: (label, plugin, parameters): every plugin at its defaults, and LLE's landmark mode
 CONFIGS = (("pca", "pca", {}), ("lle", "lle", {}),
            ("lle-landmarks", "lle", {"n_landmarks": 5000}), ("umap", "umap", {}),
            ("autoencoder", "autoencoder", {}))
 
 
+def _bench_dbs() -> list[str]:
+    env = os.environ.get("TOOLKIT_BENCH_DB")
+    return [p.strip() for p in env.split(",") if p.strip()] if env else []
+
+
+def _db_for(n: int, default: str) -> str:
+    """The first of ``$TOOLKIT_BENCH_DB``'s databases with at least ``n`` samples."""
+    import h5py
+
+    for path in _bench_dbs():
+        with h5py.File(path, "r") as f:
+            if len(f["images"]) >= n:
+                return path
+    return default
+
+
 @pytest.fixture(scope="session")
 def bench_db() -> str:
-    env = os.environ.get("TOOLKIT_BENCH_DB")
+    env = _bench_dbs()
     if env:
-        return env
+        return env[0]
     if Path("/tmp/bi20k.h5").exists():
         return "/tmp/bi20k.h5"
     path = Path.home() / ".cache" / "toolkit" / "bench" / "speaker20k.h5"
@@ -64,7 +91,9 @@ WORKER = textwrap.dedent("""
         y = ext.fit_transform(images)
     fit = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    stages = {k: float(v) for k, v in getattr(ext, "fit_timings_", {}).items()}
     print(json.dumps({"fit_s": fit, "peak_mb": peak, "base_mb": base, "shape": list(y.shape),
+                      "stages": stages,
                       "warnings": [str(x.message)[:200] for x in w
                                    if issubclass(x.category, RuntimeWarning)]}))
 """)
@@ -84,14 +113,57 @@ def test_bench_fit_time_and_peak_memory(benchmark, bench_db, label, name, params
     result = {}
 
     def run():
-        result.update(_run_worker(bench_db, n, name, params))
+        result.update(_run_worker(_db_for(n, bench_db), n, name, params))
 
     benchmark.pedantic(run, rounds=1, iterations=1)
     benchmark.extra_info.update(result)
+    _FITS[label, n] = result
     print(f"\n[bench] {label:<14} n={n:<6} fit {result['fit_s']:7.1f} s   peak "
           f"{result['peak_mb']:7.0f} MB (base {result['base_mb']:5.0f} MB: interpreter, "
           f"libraries, images)   warnings: {result['warnings'] or 'none'}")
+    if result.get("stages"):
+        print("[bench]   stages: " + ", ".join(f"{k} {v:.1f} s"
+                                               for k, v in result["stages"].items()))
     assert result["shape"] == [n, 12]
+
+
+#: (label, n) -> what the fit benchmark measured, for the side-by-side table
+_FITS: dict = {}
+
+
+def test_bench_fit_table_side_by_side(benchmark):
+    """Every plugin's fit time and peak memory at every size, in one table, with the
+    growth exponent ``log(t2 / t1) / log(n2 / n1)`` between consecutive sizes."""
+    if not _FITS:
+        pytest.skip("no fit benchmark ran (select them with -k fit)")
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+    sizes = sorted({n for _, n in _FITS})
+    labels = [c[0] for c in CONFIGS if any((c[0], n) in _FITS for n in sizes)]
+    head = "".join(f"{f'n={n}':>22}" for n in sizes)
+    print(f"\n[bench] fit time and peak memory (s / MB; growth exponent of the time)\n"
+          f"[bench] {'':<14}{head}")
+    for label in labels:
+        cells, prev = [], None
+        for n in sizes:
+            r = _FITS.get((label, n))
+            if r is None:
+                cells.append(f"{'-':>22}")
+                continue
+            grow = ""
+            if prev is not None:
+                grow = f" ^{np.log(r['fit_s'] / prev[1]['fit_s']) / np.log(n / prev[0]):.1f}"
+            cells.append(f"{r['fit_s']:7.1f} / {r['peak_mb']:6.0f}{grow:>5}")
+            prev = (n, r)
+        print(f"[bench] {label:<14}" + "".join(f"{c:>22}" for c in cells))
+    for label in labels:
+        stages = [(n, _FITS[label, n].get("stages")) for n in sizes if (label, n) in _FITS]
+        if not any(s for _, s in stages):
+            continue
+        print(f"[bench] {label} time per stage (s):" + "".join(
+            f"{f'n={n}':>10}" for n, _ in stages))
+        for stage in stages[0][1]:
+            print(f"[bench]   {stage:<18}" + "".join(
+                f"{s.get(stage, float('nan')):>10.1f}" for _, s in stages))
 
 
 def _lle_cost(x, n_neighbors, reg):
