@@ -7,8 +7,8 @@ orthogonal to the constant vector, which ``M`` annihilates (:func:`bottom_eigenv
 
 Two solvers: LAPACK on the dense ``M`` (exact, O(n^3) time and O(n^2) memory; used below
 :data:`DENSE_BELOW` samples) and LOBPCG on the sparse ``M`` with the constant vector as a
-constraint, preconditioned by sparse LUs of ``I - W + eps I`` and of its transpose, whose
-product is nearly ``M^-1`` (:func:`preconditioner_lu`). The LUs are taken in a
+constraint, preconditioned by the sparse LU of ``I - W + eps I``, whose plain and
+transposed solves together nearly apply ``M^-1`` (:func:`preconditioner_lu`). The LUs are taken in a
 nested-dissection order from METIS (:func:`fill_reducing_order`), which keeps their fill
 small. Either way the constant vector is then removed exactly and the rest rotated onto
 ``M``'s eigenvectors (Rayleigh-Ritz), so that a nearly degenerate bottom of the spectrum
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import time
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -71,7 +70,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     n_components : int
     solver : {'lobpcg', 'dense'}
         'lobpcg': LOBPCG on ``M`` in the complement of the constant vector, preconditioned
-        by the sparse LUs of ``a + eps I`` and its transpose (for ``n > DENSE_BELOW``;
+        by the sparse LU of ``a + eps I``, solved plainly and transposed (for
+        ``n > DENSE_BELOW``;
         should it break down, the dense solver up to
         ``DENSE_FALLBACK_MAX`` samples); 'dense': LAPACK on the dense ``M`` (exact, O(n^3)).
     tol, max_iter : LOBPCG's tolerance and iteration limit.
@@ -172,20 +172,17 @@ def preconditioner_lu(a, shift: float = 1e-6):
     inverse[perm] = np.arange(n)
     permuted = shifted.tocsr()[perm][:, perm].tocsc()
 
-    def factor(x):
-        return splu(x, permc_spec="NATURAL", diag_pivot_thresh=1e-3,
-                    options={"SymmetricMode": True})
-
-    # SuperLU's transposed solve is 3x slower than its plain one for a block of
-    # vectors, so the transpose gets its own LU; the two factorisations run in parallel
-    # (SuperLU releases the GIL; its solves are not thread-safe and stay sequential)
-    with ThreadPoolExecutor(2) as pool:
-        lu, lu_t = pool.map(factor, (permuted, permuted.T.tocsc()))
+    # one LU, solved plainly and transposed: scipy 1.17's SuperLU solves a block of
+    # vectors transposed about as fast as plainly (16 against 18 s for 17 vectors at 20000
+    # samples, measured on a loaded machine), so a second LU of the transpose (which
+    # earlier SuperLU builds needed, at twice the memory and CPU time) no longer pays
+    lu = splu(permuted, permc_spec="NATURAL", diag_pivot_thresh=1e-3,
+              options={"SymmetricMode": True})
 
     def solve(b):
         b = np.asarray(b, np.float64)
         # (P s P^T)^-1 (P s P^T)^-T = P s^-1 s^-T P^T
-        return lu.solve(lu_t.solve(b[perm]))[inverse]
+        return lu.solve(lu.solve(b[perm], trans="T"))[inverse]
 
     return solve
 

@@ -11,9 +11,14 @@ its farthest candidate provably has its ``k`` nearest rows among the candidates,
 few others are searched by brute force (:func:`exact_neighbours`).
 
 The barycentric weights then come from each query's local Gram matrix in the same pixels
-(:func:`local_grams`, again one product per block; :func:`weights_from_gram` with
-scikit-learn's regularisation ``reg``). Float32 products are taken relative to each
-block's mean, which keeps the small distances of near neighbours accurate.
+(:func:`local_grams`: the neighbours' differences from the query, exact on the integer
+block sums, in one batched float32 product per chunk of queries; :func:`weights_from_gram`
+with scikit-learn's regularisation ``reg``). The distance products are taken relative to
+each block's mean, which keeps the small distances of near neighbours accurate.
+
+A neighbour graph that falls apart (separate sessions or lighting) is found by
+:func:`graph_components` and joined, as scikit-learn's Isomap joins its graph, by
+:func:`component_bridges` and :func:`bridged_neighbours`.
 """
 
 from __future__ import annotations
