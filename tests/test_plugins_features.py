@@ -463,3 +463,24 @@ def test_autoencoder_missing_torch_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # makes `import torch` fail
     with pytest.raises(MissingDependencyError, match=r"pip install 'toolkit\[torch\]'"):
         AutoencoderFeatures().fit(make_check_images(20))
+
+
+@pytest.mark.parametrize("side", [32, 20], ids=["box-sums", "float-resize"])
+def test_autoencoder_compact_images_are_the_area_averages(side):
+    """The images stay uint16 box sums (or float32 where the sizes do not divide) and
+    each batch equals torch's area resize of the float images."""
+    import torch
+
+    images = make_check_images(40, size=side, seed=3)
+    ae = AutoencoderFeatures(image_size=8)
+    compact, scale = ae._prepare(torch, images)
+    assert compact.dtype == (np.uint16 if side % 8 == 0 else np.float32)
+    assert compact.shape == (40, 3, 8, 8)
+    want = torch.nn.functional.interpolate(
+        torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0, size=(8, 8),
+        mode="area")
+    got = ae._batch(torch, compact, scale, np.arange(5, 17))
+    np.testing.assert_allclose(got.numpy(), want[5:17].numpy(), atol=1e-6)
+    mean = ae._mean(torch, compact, scale)
+    np.testing.assert_allclose(mean.numpy(), want.mean(dim=0, keepdim=True).numpy(),
+                               atol=1e-6)
