@@ -7,8 +7,8 @@ orthogonal to the constant vector, which ``M`` annihilates (:func:`bottom_eigenv
 
 Two solvers: LAPACK on the dense ``M`` (exact, O(n^3) time and O(n^2) memory; used below
 :data:`DENSE_BELOW` samples) and LOBPCG on the sparse ``M`` with the constant vector as a
-constraint, preconditioned by sparse LUs of ``I - W + eps I`` and of its transpose, whose
-product is nearly ``M^-1`` (:func:`preconditioner_lu`). The LUs are taken in a
+constraint, preconditioned by the sparse LU of ``I - W + eps I``, whose plain and
+transposed solves together nearly apply ``M^-1`` (:func:`preconditioner_lu`). The LUs are taken in a
 nested-dissection order from METIS (:func:`fill_reducing_order`), which keeps their fill
 small. Either way the constant vector is then removed exactly and the rest rotated onto
 ``M``'s eigenvectors (Rayleigh-Ritz), so that a nearly degenerate bottom of the spectrum
@@ -17,8 +17,8 @@ cannot leave a constant component in the result.
 
 from __future__ import annotations
 
+import time
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -60,7 +60,7 @@ def reconstruction_operator(weights, indices):
 
 
 def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: float = 1e-9,
-                        max_iter: int = 300, random_state: int = 0):
+                        max_iter: int = 300, random_state: int = 0, timings=None):
     """Bottom eigenvectors of ``M = a^T a`` orthogonal to the constant vector.
 
     Parameters
@@ -70,10 +70,14 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     n_components : int
     solver : {'lobpcg', 'dense'}
         'lobpcg': LOBPCG on ``M`` in the complement of the constant vector, preconditioned
-        by the sparse LUs of ``a + eps I`` and its transpose (for ``n > DENSE_BELOW``;
+        by the sparse LU of ``a + eps I``, solved plainly and transposed (for
+        ``n > DENSE_BELOW``;
         should it break down, the dense solver up to
         ``DENSE_FALLBACK_MAX`` samples); 'dense': LAPACK on the dense ``M`` (exact, O(n^3)).
     tol, max_iter : LOBPCG's tolerance and iteration limit.
+    timings : dict, optional
+        Receives the seconds of the 'factorisation' (the preconditioner) and of the
+        'eigensolver' (the iterations or LAPACK, and the final rotation).
 
     Returns
     -------
@@ -83,6 +87,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     """
     from scipy import sparse
 
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
     a = sparse.csc_matrix(a)
     m = (a.T @ a).tocsr()
     n = m.shape[0]
@@ -93,7 +99,7 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     if solver == "lobpcg" and n > DENSE_BELOW:
         try:
             vecs = _lobpcg(a, m, n_components, tol=tol, max_iter=max_iter,
-                           seed=random_state)
+                           seed=random_state, timings=timings)
         except (ValueError, np.linalg.LinAlgError) as e:
             # LOBPCG's Rayleigh-Ritz step can break down on (near-)degenerate spectra
             if n > DENSE_FALLBACK_MAX:
@@ -116,6 +122,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     out = basis @ rot
     # a fixed sign per coordinate, so that equal inputs give equal outputs
     signs = np.sign(out[np.argmax(np.abs(out), axis=0), np.arange(n_components)])
+    timings["eigensolver"] = (timings.get("eigensolver", 0.0) + time.perf_counter() - t0
+                              - timings.get("factorisation", 0.0))
     return out * signs, vals
 
 
@@ -164,25 +172,22 @@ def preconditioner_lu(a, shift: float = 1e-6):
     inverse[perm] = np.arange(n)
     permuted = shifted.tocsr()[perm][:, perm].tocsc()
 
-    def factor(x):
-        return splu(x, permc_spec="NATURAL", diag_pivot_thresh=1e-3,
-                    options={"SymmetricMode": True})
-
-    # SuperLU's transposed solve is 3x slower than its plain one for a block of
-    # vectors, so the transpose gets its own LU; the two factorisations run in parallel
-    # (SuperLU releases the GIL; its solves are not thread-safe and stay sequential)
-    with ThreadPoolExecutor(2) as pool:
-        lu, lu_t = pool.map(factor, (permuted, permuted.T.tocsc()))
+    # one LU, solved plainly and transposed: scipy 1.17's SuperLU solves a block of
+    # vectors transposed about as fast as plainly (16 against 18 s for 17 vectors at 20000
+    # samples, measured on a loaded machine), so a second LU of the transpose (which
+    # earlier SuperLU builds needed, at twice the memory and CPU time) no longer pays
+    lu = splu(permuted, permc_spec="NATURAL", diag_pivot_thresh=1e-3,
+              options={"SymmetricMode": True})
 
     def solve(b):
         b = np.asarray(b, np.float64)
         # (P s P^T)^-1 (P s P^T)^-T = P s^-1 s^-T P^T
-        return lu.solve(lu_t.solve(b[perm]))[inverse]
+        return lu.solve(lu.solve(b[perm], trans="T"))[inverse]
 
     return solve
 
 
-def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
+def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int, timings: dict):
     """``k`` bottom eigenvectors of ``m = a^T a`` orthogonal to the constant vector, by
     LOBPCG with an LU preconditioner."""
     from scipy.sparse.linalg import LinearOperator, lobpcg
@@ -190,7 +195,9 @@ def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int):
     n = m.shape[0]
     # a is singular (a @ 1 = 0); the small shift makes it invertible without moving the
     # preconditioner far from m^-1 on the wanted eigenvectors
+    t0 = time.perf_counter()
     solve = preconditioner_lu(a, 1e-6)
+    timings["factorisation"] = time.perf_counter() - t0
     one = np.full((n, 1), 1 / np.sqrt(n))
 
     def deflate(x):
