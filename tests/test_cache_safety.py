@@ -235,3 +235,69 @@ def test_a_get_state_returning_objects_is_refused():
 
     with pytest.raises(StateError, match=r"get_state\(\)\['x'\].*dtype object"):
         extractor_state(Bad())
+
+
+# --- every other file the toolkit reads back: parsers, never unpickling ------------------
+
+
+def test_train_evaluations_are_parsed_and_a_planted_pickle_line_runs_nothing(tmp_path):
+    from toolkit.evaluation.results import read_evaluations
+
+    marker = tmp_path / "marker"
+    scores = {"lip": 1.5, "smooth": 0.2, "jumps_per_s": 3.0, "mean_run": 4}
+    good = {"ident": "abc", "key": "k1", "tag": "grid", "params": {},
+            "per_sequence": {"seq001": scores}}
+    other = dict(good, ident="zzz", key="k9")
+    store = tmp_path / "evaluations.jsonl"
+    store.write_bytes(b"\n".join([
+        json.dumps(good).encode(), _evil(marker), json.dumps([1, 2]).encode(),
+        json.dumps(dict(good, key="k2", per_sequence={"s": {"lip": "x"}})).encode(),
+        json.dumps(other).encode(), b'{"ident": "abc", "key": "k3", "per_seq',  # cut short
+    ]))
+    with pytest.warns(RuntimeWarning, match=r"ignored 3 line\(s\) that are not train "
+                                            "evaluation records"):
+        done, tags = read_evaluations(store, "abc")
+    assert done == {"k1": {"seq001": scores}} and tags == {"k1": "grid"}
+    assert not marker.exists()
+    assert read_evaluations(tmp_path / "none.jsonl", "abc") == ({}, {})
+
+
+@pytest.mark.parametrize("protocol", [0, pickle.HIGHEST_PROTOCOL])
+def test_a_results_file_that_is_a_pickle_is_refused_and_runs_nothing(tmp_path, protocol):
+    from toolkit.errors import ToolkitError
+    from toolkit.evaluation.results import load_results
+
+    marker = tmp_path / "marker"
+    _evil(marker)
+    path = tmp_path / "results.json"
+    path.write_bytes(pickle.dumps(_Payload(marker), protocol=protocol))
+    with pytest.raises(ToolkitError, match=r"results.json: not a JSON results file"):
+        load_results(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(ToolkitError, match=r"not a toolkit results file \(a JSON list"):
+        load_results(path)
+    assert not marker.exists()
+
+
+def test_no_module_unpickles_or_evaluates_what_it_reads():
+    # a static guard: the ways Python turns file contents into running code
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    risky = re.compile(r"pickle\.loads?\(|joblib\.load\(|dill\.|cloudpickle\.loads?\(|"
+                       r"marshal\.loads?\(|shelve\.open\(|yaml\.load\(|"
+                       r"allow_pickle\s*=\s*True|"
+                       r"torch\.load\((?![^)]*weights_only\s*=\s*True)|"
+                       r"(?<![.\w])eval\(|(?<![.\w])exec\(")
+    found = []
+    for folder in ("toolkit", "plugins"):
+        for path in sorted((root / folder).rglob("*.py")):
+            for no, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+                code = line.split("#", 1)[0]
+                if risky.search(code):
+                    found.append(f"{path.relative_to(root)}:{no}: {line.strip()}")
+    # the one exception: a conformance check pickles a live extractor in memory and back
+    allowed = ["toolkit/testing/features.py"]
+    assert [f for f in found if not any(f.startswith(a + ":") for a in allowed)] == []
+    assert any(f.startswith("toolkit/testing/features.py") for f in found)  # guard works

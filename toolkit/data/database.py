@@ -52,7 +52,12 @@ Versions: 2 added the optional ``/landmarks``; this toolkit reads version 1 file
 (they have no landmarks), and refuses a file of a newer version than it knows with an error
 that names the version and says to upgrade the toolkit.
 
-Writes go to a temporary file beside the target and are renamed into place.
+Writes go to a temporary file beside the target (``.<name>.<host>-<pid>.<random>.h5.tmp``),
+flushed to disk and renamed into place, so the target holds the old file or the complete new
+one, never a part. :class:`DatabaseWriter` writes one piece by piece (ingest of a long
+recording: memory stays bounded); a temporary file a killed writer left is removed by the
+next write of the same target (:func:`remove_stale_temporaries`). :meth:`Database.opened`
+reads a file lazily (images and background frames as h5py datasets).
 """
 
 from __future__ import annotations

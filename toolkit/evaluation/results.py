@@ -162,13 +162,27 @@ def results_csv(results: dict) -> str:
 
 
 def load_results(path) -> dict:
+    """A ``results.json`` read back: parsed as JSON (nothing in it is run) and checked
+    against the schema.
+
+    Raises
+    ------
+    ToolkitError
+        Missing, not UTF-8 JSON, not a toolkit results object, or another schema version.
+    """
     path = Path(path)
     try:
-        res = json.loads(path.read_text(encoding="utf-8"))
+        res = json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ToolkitError(f"{path}: no such results file") from None
+    except UnicodeDecodeError as e:
+        raise ToolkitError(f"{path}: not a JSON results file (not UTF-8 text: byte "
+                           f"0x{e.object[e.start]:02x} at offset {e.start})") from None
     except json.JSONDecodeError as e:
         raise ToolkitError(f"{path}: not a JSON results file ({e})") from None
+    if not isinstance(res, dict):
+        raise ToolkitError(f"{path}: not a toolkit results file (a JSON "
+                           f"{type(res).__name__}, not an object)")
     if res.get("schema") != RESULTS_SCHEMA:
         raise ToolkitError(f"{path}: not a toolkit results file (schema {res.get('schema')!r})")
     if res.get("schema_version") != RESULTS_VERSION:
@@ -220,3 +234,71 @@ def recorded_indices(db, os_: int, n_frames: int) -> np.ndarray:
     fn = db.fn[idx]
     pos = np.searchsorted(fn, np.arange(n_frames), side="right") - 1
     return idx[np.maximum(pos, 0)]
+
+
+#: The scores a train evaluation record holds per sequence.
+EVALUATION_SCORES = ("lip", "smooth", "jumps_per_s", "mean_run")
+
+
+def _evaluation_record(rec) -> bool:
+    if not isinstance(rec, dict) or not isinstance(rec.get("ident"), str) or \
+            not isinstance(rec.get("key"), str) or not isinstance(rec.get("tag", ""), str):
+        return False
+    per = rec.get("per_sequence")
+    if not isinstance(per, dict):
+        return False
+    for name, scores in per.items():
+        if not isinstance(scores, dict) or set(scores) != set(EVALUATION_SCORES):
+            return False
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                   for v in scores.values()):
+            return False
+    return True
+
+
+def read_evaluations(path, ident: str) -> tuple[dict, dict]:
+    """The evaluations of training run ``ident`` in a train store (``evaluations.jsonl``).
+
+    Every line is parsed as JSON and checked to be an evaluation record (``ident``,
+    ``key``, ``tag``, ``per_sequence``: sequence name -> the :data:`EVALUATION_SCORES`
+    numbers); nothing in the file is run. A line that does not parse (one cut by an
+    interruption) is skipped; a line that is not UTF-8 or not such a record is skipped with
+    a warning.
+
+    Returns
+    -------
+    done : dict
+        Parameter key -> sequence name -> scores.
+    tags : dict
+        Parameter key -> the tag it was first evaluated under.
+    """
+    import warnings
+
+    done: dict = {}
+    tags: dict = {}
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return done, tags
+    odd = 0
+    for line in data.split(b"\n"):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line.decode("utf-8"))
+        except UnicodeDecodeError:
+            odd += 1
+            continue
+        except json.JSONDecodeError:
+            continue  # a line cut by an interruption
+        if not _evaluation_record(rec):
+            odd += 1
+            continue
+        if rec["ident"] == ident:
+            done.setdefault(rec["key"], {}).update(rec["per_sequence"])
+            tags.setdefault(rec["key"], rec.get("tag", ""))
+    if odd:
+        warnings.warn(f"{path}: ignored {odd} line(s) that are not train evaluation records "
+                      "(not UTF-8 JSON objects with ident, key and per_sequence scores)",
+                      RuntimeWarning, stacklevel=2)
+    return done, tags

@@ -71,6 +71,7 @@ from toolkit.evaluation.results import (
     environment,
     metric_metadata,
     plugin_versions,
+    read_evaluations,
 )
 from toolkit.selection.params import Training, costs_table, load_params
 
@@ -166,15 +167,9 @@ class Evaluator:
                             code, features_digest(space.features)],
                            sort_keys=True, default=str)
         self.ident = hashlib.sha256(ident.encode()).hexdigest()[:16]
-        if self.store and self.store.exists():
-            for line in self.store.read_text().splitlines():
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line cut by an interruption
-                if rec.get("ident") == self.ident:
-                    self.done.setdefault(rec["key"], {}).update(rec["per_sequence"])
-                    self.tags.setdefault(rec["key"], rec.get("tag", ""))
+        if self.store:
+            # parsed and checked line by line (results.read_evaluations): nothing is run
+            self.done, self.tags = read_evaluations(self.store, self.ident)
 
     @staticmethod
     def key(params) -> str:

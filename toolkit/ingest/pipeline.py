@@ -12,6 +12,14 @@ the normalised crop where the source gives them, and writes the
 :class:`~toolkit.data.database.Database` atomically. Any error leaves an existing database
 file exactly as it was.
 
+Long recordings: the video is decoded frame by frame and the mouth crops and background
+frames are written to the database file in blocks of :data:`BLOCK` frames
+(:class:`~toolkit.data.database.DatabaseWriter`, a temporary file renamed at the end), and
+``--append`` copies the existing database block by block, so memory does not grow with the
+images: what stays in memory per frame is its facial points, pose and a few numbers (about
+1.4 kB a frame with 68 points), plus the sound. An ingest killed part way leaves the old
+file byte-identical; its temporary file is removed by the next write.
+
 Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
 summary counts them and the stored ``fn`` keeps the original frame numbers, so a sequence has
 gaps there. They are kept as background frames when their pose can be interpolated across a
