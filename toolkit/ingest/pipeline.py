@@ -240,6 +240,8 @@ def _ingest(stack, video, alignment, db_path, *, landmarks=None, append: bool = 
         _check_duration(align, f"the alignment of {transcript}", video, n, fps)
     if not keep_audio:
         sound = None
+    elif sound is not None:
+        sound = _pcm16(sound)  # what the database stores; half the memory of float32
 
     # --- facial points and head pose --------------------------------------------------
     lm = _facial_points(video, source, n, progress)
@@ -659,6 +661,20 @@ def _database_rest(old, seg, name, text, entry, warnings, sound, rate, fps, inve
     }
 
 
+def _pcm16(samples) -> np.ndarray:
+    """Float samples in [-1, 1] as int16, as the database stores them (the float array is
+    used as scratch space: no float temporaries the size of the recording)."""
+    x = np.asarray(samples)
+    if x.dtype == np.int16:
+        return x
+    if x.dtype != np.float32:
+        x = x.astype(np.float32)
+    np.multiply(x, 32767.0, out=x)
+    np.round(x, out=x)
+    np.clip(x, -32768, 32767, out=x)
+    return x.astype(np.int16)
+
+
 def _append_audio(old, sound, warnings) -> dict:
     """The audio arguments of the extended database: the old sound plus the new sequence's."""
     if sound is None and old.audio is None:
@@ -670,14 +686,17 @@ def _append_audio(old, sound, warnings) -> dict:
     new = np.zeros(0, np.int16)
     if sound is not None:
         samples, r = sound
+        new = np.asarray(samples)
         if r != rate:
             from scipy.signal import resample_poly
 
             g = math.gcd(int(rate), int(r))
-            samples = resample_poly(samples, int(rate) // g, int(r) // g)
+            x = new.astype(np.float32) / 32767.0 if new.dtype == np.int16 else new
+            new = _pcm16(resample_poly(x, int(rate) // g, int(r) // g).astype(np.float32))
             warnings.append(f"the sound was resampled from {r} Hz to the database's "
                             f"{rate:g} Hz")
-        new = np.clip(np.round(np.asarray(samples) * 32767.0), -32768, 32767).astype(np.int16)
+        elif new.dtype != np.int16:
+            new = _pcm16(np.array(new, np.float32))
     return {"audio": np.concatenate([audio, new]),
             "audio_offsets": np.concatenate([offsets, [offsets[-1] + len(new)]]),
             "audio_rate": rate}
