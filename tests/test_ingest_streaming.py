@@ -213,3 +213,32 @@ def test_an_ingest_killed_halfway_leaves_the_old_database_and_the_next_run_clean
     db = Database.load(db_path)
     assert db.sequence_names == ["talk01", "talk02"] and len(db) == 2 * s["samples"]
     np.testing.assert_array_equal(db.images[:s["samples"]], db.images[s["samples"]:])
+
+
+def test_a_landmark_csv_is_read_into_floats_with_its_errors_named(astro, tmp_path):
+    from toolkit.ingest.landmark_files import read_landmarks
+    from toolkit.ingest.points import IngestError
+
+    lm = read_landmarks(astro["csv"])
+    lines = astro["csv"].read_text().splitlines()
+    header = lines[0].split(",")
+    first = dict(zip(header, lines[1].split(",")))
+    assert len(lm) == len(lines) - 1
+    assert lm.points.shape == (len(lm), 68, 2)
+    assert np.any(np.isclose(lm.points[0][:, 0], float(first["left_eye_x"])))
+
+    def write(rows):
+        p = tmp_path / "lm.csv"
+        p.write_text("\n".join(rows) + "\n")
+        return p
+
+    j = header.index("left_eye_x")
+    bad = lines[3].split(",")
+    bad[j] = "oops"
+    with pytest.raises(IngestError, match=r"lm.csv, line 4, column 'left_eye_x': expected a "
+                                          r"number, got 'oops'"):
+        read_landmarks(write(lines[:3] + [",".join(bad)] + lines[4:]))
+    with pytest.raises(IngestError, match=r"lm.csv, line 3: \d+ values but the header has"):
+        read_landmarks(write(lines[:2] + [lines[2] + ",1"] + lines[3:]))
+    with pytest.raises(IngestError, match="lm.csv: the landmarks file is empty"):
+        read_landmarks(write(["", " "]))

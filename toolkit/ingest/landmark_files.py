@@ -41,7 +41,6 @@ Errors raise :class:`~toolkit.ingest.points.IngestError`.
 from __future__ import annotations
 
 import csv
-import io
 from pathlib import Path
 
 import numpy as np
@@ -64,22 +63,68 @@ NAMED_POINTS = {"left_eye": EYE_CORNERS_LEFT, "right_eye": EYE_CORNERS_RIGHT,
 
 
 # --------------------------------------------------------------------------------------
+def _lines(text: str):
+    """The lines of ``text``, ends kept, one at a time."""
+    start = 0
+    while start < len(text):
+        end = text.find("\n", start)
+        end = len(text) if end < 0 else end + 1
+        yield text[start:end]
+        start = end
+
+
+class _Body:
+    """The body rows of a CSV as floats, one row per line (NaN where empty or ``nan``), so
+    a long recording's file costs 8 bytes a cell, not a Python string each. The first cell
+    of each column that is not a number is kept to be reported if that column is used."""
+
+    def __init__(self, values: np.ndarray, bad: dict):
+        self.values, self.bad = values, bad
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
 def _rows(path):
-    """Header (stripped names) and body rows of a CSV, every row as long as the header."""
+    """Header (stripped names) and body rows (:class:`_Body`) of a CSV, every row as long as
+    the header."""
     path = Path(path)
     text = read_text(path, "landmarks file", IngestError)
-    rows = list(csv.reader(io.StringIO(text), skipinitialspace=True))
-    rows = [r for r in rows if r and any(c.strip() for c in r)]
-    if not rows:
+    # line by line from the text itself: a StringIO of it would hold 4 bytes a character
+    reader = csv.reader(_lines(text), skipinitialspace=True)
+    header = None
+    values = None
+    bad: dict = {}
+    n = 0
+    for r in reader:
+        if not r or not any(c.strip() for c in r):
+            continue
+        if header is None:
+            header = [h.strip() for h in r]
+            values = np.empty((max(1, text.count("\n")), len(header)))
+            continue
+        if len(r) != len(header):
+            raise IngestError(f"{path}, line {n + 2}: {len(r)} values but the header has "
+                              f"{len(header)} columns")
+        if n == len(values):
+            values = np.concatenate([values, np.empty_like(values)])
+        row = values[n]
+        for j, c in enumerate(r):
+            v = c.strip()
+            if v == "" or v.lower() == "nan":
+                row[j] = np.nan
+                continue
+            try:
+                row[j] = float(v)
+            except ValueError:
+                row[j] = np.nan
+                bad.setdefault(j, (n, v))
+        n += 1
+    if header is None:
         raise IngestError(f"{path}: the landmarks file is empty; expected a header line and one "
                           "row per video frame")
-    header = [h.strip() for h in rows[0]]
-    body = rows[1:]
-    for ln, r in enumerate(body, 2):
-        if len(r) != len(header):
-            raise IngestError(f"{path}, line {ln}: {len(r)} values but the header has "
-                              f"{len(header)} columns")
-    return header, body
+    del text
+    return header, _Body(values[:n], bad)
 
 
 def _format_of(path, header) -> str:
@@ -205,18 +250,11 @@ def _column(path, col, body, name):
     if name not in col:
         return None
     j = col[name]
-    out = np.empty(len(body))
-    for i, r in enumerate(body):
-        v = r[j].strip()
-        if v == "" or v.lower() == "nan":
-            out[i] = np.nan
-            continue
-        try:
-            out[i] = float(v)
-        except ValueError:
-            raise IngestError(f"{path}, line {i + 2}, column {name!r}: expected a number, got "
-                              f"{v!r}") from None
-    return out
+    if j in body.bad:
+        i, v = body.bad[j]
+        raise IngestError(f"{path}, line {i + 2}, column {name!r}: expected a number, got "
+                          f"{v!r}")
+    return body.values[:, j].copy()
 
 
 def _missing(path, col, names, what):
