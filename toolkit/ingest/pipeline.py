@@ -16,8 +16,8 @@ Long recordings: the video is decoded frame by frame and the mouth crops and bac
 frames are written to the database file in blocks of :data:`BLOCK` frames
 (:class:`~toolkit.data.database.DatabaseWriter`, a temporary file renamed at the end), and
 ``--append`` copies the existing database block by block, so memory does not grow with the
-images: what stays in memory per frame is its facial points, pose and a few numbers (about
-1.4 kB a frame with 68 points), plus the sound. An ingest killed part way leaves the old
+images: what stays in memory per frame is its facial points, pose and a few numbers (a few
+kilobytes a frame), plus the sound (as int16). An ingest killed part way leaves the old
 file byte-identical; its temporary file is removed by the next write.
 
 Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
