@@ -168,8 +168,9 @@ def extractor_state(extractor) -> dict | None:
                          f"{type(state).__name__}; it must return a dict with str keys or None")
     for k, v in state.items():
         if not _storable(v, k):
-            raise StateError(f"{type(extractor).__qualname__}.get_state()[{k!r}] is a "
-                             f"{type(v).__qualname__}{' of dtype object' if isinstance(v, np.ndarray) else ''}; "
+            kind = type(v).__qualname__ + (" of dtype object" if isinstance(v, np.ndarray)
+                                            else "")
+            raise StateError(f"{type(extractor).__qualname__}.get_state()[{k!r}] is a {kind}; "
                              "state values must be arrays of numbers or JSON values")
     return state
 

@@ -170,11 +170,10 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         return _ingest(stack, **args)
 
 
-def _ingest(stack, video, alignment, db_path, *, landmarks=None, append: bool = False, size: int = 64,
-           tier: str | None = None, progress=None, min_confidence: float = MIN_CONFIDENCE,
-           smooth: float = 1.0, iod_fraction: float = IOD_FRACTION, max_gap: int = 5,
-           background: bool = True, background_size: int = 256, inventory=None,
-           text: str = "", transcript=None, audio=None, keep_audio: bool = True) -> dict:
+def _ingest(stack, video, alignment, db_path, *, landmarks, append, size, tier, progress,
+            min_confidence, smooth, iod_fraction, max_gap, background, background_size,
+            inventory, text, transcript, audio, keep_audio) -> dict:
+    """:func:`ingest`; ``stack`` holds the database being appended to open."""
     video, db_path = Path(video), Path(db_path)
     alignment = Path(alignment) if alignment is not None else None
     transcript = Path(transcript) if transcript is not None else None
