@@ -157,12 +157,23 @@ def read_json_document(path: str | os.PathLike, what: str, schema: str, version:
         One line naming the file: missing, unreadable, not UTF-8 (see :func:`read_text`),
         not JSON, another schema, or another version.
     """
-    text = read_text(path, what, error, hint)
     try:
-        doc = json.loads(text)
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}" + (f"; {hint}" if hint else "")) from None
+    except OSError as e:
+        raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+    try:
+        doc = json.loads(data.decode("utf-8"))  # parsed, never run
+    except UnicodeDecodeError as e:
+        raise error(f"{path}: not a JSON {what} (not UTF-8 text: byte 0x{data[e.start]:02x} "
+                    f"at offset {e.start})") from None
     except json.JSONDecodeError as e:
         raise error(f"{path}: not a JSON {what} ({e})") from None
-    found = doc.get("schema") if isinstance(doc, dict) else None
+    if not isinstance(doc, dict):
+        raise error(f"{path}: not a toolkit {what} (a JSON {type(doc).__name__}, not an "
+                    "object)")
+    found = doc.get("schema")
     if found != schema:
         raise error(f"{path}: not a toolkit {what} (schema {found!r}, expected {schema!r})")
     if doc.get("schema_version") != version:

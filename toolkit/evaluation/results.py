@@ -216,3 +216,71 @@ def recorded_indices(db, os_: int, n_frames: int) -> np.ndarray:
     fn = db.fn[idx]
     pos = np.searchsorted(fn, np.arange(n_frames), side="right") - 1
     return idx[np.maximum(pos, 0)]
+
+
+#: The scores a train evaluation record holds per sequence.
+EVALUATION_SCORES = ("lip", "smooth", "jumps_per_s", "mean_run")
+
+
+def _evaluation_record(rec) -> bool:
+    if not isinstance(rec, dict) or not isinstance(rec.get("ident"), str) or \
+            not isinstance(rec.get("key"), str) or not isinstance(rec.get("tag", ""), str):
+        return False
+    per = rec.get("per_sequence")
+    if not isinstance(per, dict):
+        return False
+    for name, scores in per.items():
+        if not isinstance(scores, dict) or set(scores) != set(EVALUATION_SCORES):
+            return False
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                   for v in scores.values()):
+            return False
+    return True
+
+
+def read_evaluations(path, ident: str) -> tuple[dict, dict]:
+    """The evaluations of training run ``ident`` in a train store (``evaluations.jsonl``).
+
+    Every line is parsed as JSON and checked to be an evaluation record (``ident``,
+    ``key``, ``tag``, ``per_sequence``: sequence name -> the :data:`EVALUATION_SCORES`
+    numbers); nothing in the file is run. A line that does not parse (one cut by an
+    interruption) is skipped; a line that is not UTF-8 or not such a record is skipped with
+    a warning.
+
+    Returns
+    -------
+    done : dict
+        Parameter key -> sequence name -> scores.
+    tags : dict
+        Parameter key -> the tag it was first evaluated under.
+    """
+    import warnings
+
+    done: dict = {}
+    tags: dict = {}
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return done, tags
+    odd = 0
+    for line in data.split(b"\n"):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line.decode("utf-8"))
+        except UnicodeDecodeError:
+            odd += 1
+            continue
+        except json.JSONDecodeError:
+            continue  # a line cut by an interruption
+        if not _evaluation_record(rec):
+            odd += 1
+            continue
+        if rec["ident"] == ident:
+            done.setdefault(rec["key"], {}).update(rec["per_sequence"])
+            tags.setdefault(rec["key"], rec.get("tag", ""))
+    if odd:
+        warnings.warn(f"{path}: ignored {odd} line(s) that are not train evaluation records "
+                      "(not UTF-8 JSON objects with ident, key and per_sequence scores)",
+                      RuntimeWarning, stacklevel=2)
+    return done, tags

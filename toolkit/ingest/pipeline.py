@@ -12,6 +12,14 @@ the normalised crop where the source gives them, and writes the
 :class:`~toolkit.data.database.Database` atomically. Any error leaves an existing database
 file exactly as it was.
 
+Long recordings: the video is decoded frame by frame and the mouth crops and background
+frames are written to the database file in blocks of :data:`BLOCK` frames
+(:class:`~toolkit.data.database.DatabaseWriter`, a temporary file renamed at the end), and
+``--append`` copies the existing database block by block, so memory does not grow with the
+images: what stays in memory per frame is its facial points, pose and a few numbers (a few
+kilobytes a frame), plus the sound (as int16). An ingest killed part way leaves the old
+file byte-identical; its temporary file is removed by the next write.
+
 Frames whose points failed (no face, tracker lost, low confidence) are never samples: the
 summary counts them and the stored ``fn`` keeps the original frame numbers, so a sequence has
 gaps there. They are kept as background frames when their pose can be interpolated across a
@@ -162,11 +170,10 @@ def ingest(video, alignment, db_path, *, landmarks=None, append: bool = False, s
         return _ingest(stack, **args)
 
 
-def _ingest(stack, video, alignment, db_path, *, landmarks=None, append: bool = False, size: int = 64,
-           tier: str | None = None, progress=None, min_confidence: float = MIN_CONFIDENCE,
-           smooth: float = 1.0, iod_fraction: float = IOD_FRACTION, max_gap: int = 5,
-           background: bool = True, background_size: int = 256, inventory=None,
-           text: str = "", transcript=None, audio=None, keep_audio: bool = True) -> dict:
+def _ingest(stack, video, alignment, db_path, *, landmarks, append, size, tier, progress,
+            min_confidence, smooth, iod_fraction, max_gap, background, background_size,
+            inventory, text, transcript, audio, keep_audio) -> dict:
+    """:func:`ingest`; ``stack`` holds the database being appended to open."""
     video, db_path = Path(video), Path(db_path)
     alignment = Path(alignment) if alignment is not None else None
     transcript = Path(transcript) if transcript is not None else None
@@ -232,6 +239,8 @@ def _ingest(stack, video, alignment, db_path, *, landmarks=None, append: bool = 
         _check_duration(align, f"the alignment of {transcript}", video, n, fps)
     if not keep_audio:
         sound = None
+    elif sound is not None:
+        sound = _pcm16(sound)  # what the database stores; half the memory of float32
 
     # --- facial points and head pose --------------------------------------------------
     lm = _facial_points(video, source, n, progress)
@@ -651,6 +660,20 @@ def _database_rest(old, seg, name, text, entry, warnings, sound, rate, fps, inve
     }
 
 
+def _pcm16(samples) -> np.ndarray:
+    """Float samples in [-1, 1] as int16, as the database stores them (the float array is
+    used as scratch space: no float temporaries the size of the recording)."""
+    x = np.asarray(samples)
+    if x.dtype == np.int16:
+        return x
+    if x.dtype != np.float32:
+        x = x.astype(np.float32)
+    np.multiply(x, 32767.0, out=x)
+    np.round(x, out=x)
+    np.clip(x, -32768, 32767, out=x)
+    return x.astype(np.int16)
+
+
 def _append_audio(old, sound, warnings) -> dict:
     """The audio arguments of the extended database: the old sound plus the new sequence's."""
     if sound is None and old.audio is None:
@@ -662,14 +685,17 @@ def _append_audio(old, sound, warnings) -> dict:
     new = np.zeros(0, np.int16)
     if sound is not None:
         samples, r = sound
+        new = np.asarray(samples)
         if r != rate:
             from scipy.signal import resample_poly
 
             g = math.gcd(int(rate), int(r))
-            samples = resample_poly(samples, int(rate) // g, int(r) // g)
+            x = new.astype(np.float32) / 32767.0 if new.dtype == np.int16 else new
+            new = _pcm16(resample_poly(x, int(rate) // g, int(r) // g).astype(np.float32))
             warnings.append(f"the sound was resampled from {r} Hz to the database's "
                             f"{rate:g} Hz")
-        new = np.clip(np.round(np.asarray(samples) * 32767.0), -32768, 32767).astype(np.int16)
+        elif new.dtype != np.int16:
+            new = _pcm16(np.array(new, np.float32))
     return {"audio": np.concatenate([audio, new]),
             "audio_offsets": np.concatenate([offsets, [offsets[-1] + len(new)]]),
             "audio_rate": rate}
