@@ -22,7 +22,8 @@ from toolkit.files import read_text
 
 DEFAULTS: dict = {
     "corpus": {
-        # a database file; empty: the built-in speaker, generated once and cached
+        # a database file, or a list of them (several speakers compared in one run);
+        # empty: the built-in speaker, generated once and cached
         "db": "",
         "minutes": 10.0,
         "fps": 25.0,
@@ -76,6 +77,15 @@ DEFAULTS: dict = {
     "run": {
         "seed": 0,
         "jobs": 1,
+        # a Dask scheduler to run the independent work on, "tcp://HOST:PORT" or
+        # "tls://HOST:PORT" (an unsecured tcp:// scheduler: on a trusted network only)
+        "scheduler": "",
+        # or "local:N": a LocalCluster of N worker processes on this machine
+        "cluster": "",
+        # tls:// certificate files; empty: dask's own configuration (distributed.comm.tls.*)
+        "tls_ca_file": "",
+        "tls_cert": "",
+        "tls_key": "",
     },
     # the videos of the compare and train reports
     "report": {
@@ -118,6 +128,8 @@ DEFAULTS: dict = {
 
 # Sections whose keys are free (plugin names -> their parameters).
 _FREE = {("features", "params"), ("selectors", "params")}
+# Keys that take a string or a list of strings.
+_STR_OR_LIST = {("corpus", "db")}
 
 
 def _check(user: dict, ref: dict, where: tuple, source: str) -> None:
@@ -133,6 +145,11 @@ def _check(user: dict, ref: dict, where: tuple, source: str) -> None:
             section = ".".join(where) or "top level"
             raise ConfigError(f"{source}: unknown key '{dotted}'; valid keys in {section}: {valid}")
         expected = ref[key]
+        if path in _STR_OR_LIST and isinstance(value, list):
+            if not value or not all(isinstance(v, str) and v for v in value):
+                raise ConfigError(f"{source}: '{dotted}' must be a file name or a non-empty "
+                                  f"list of file names, got {value!r}")
+            continue
         if isinstance(expected, dict):
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: '{dotted}' must be a table ([{dotted}])")

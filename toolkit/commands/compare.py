@@ -16,9 +16,12 @@ def register(sub):
     p.add_argument("--metrics", help="comma-separated metrics (default: from the config; there "
                    "empty: every installed metric the database can feed; see `toolkit plugins`)")
     p.add_argument("--config", help="TOML experiment config (default: configs/default.toml values)")
-    p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
+    p.add_argument("--db", action="append", metavar="FILE",
+                   help="database file (default: the built-in speaker, cached); repeat it "
+                   "to compare several speakers in one run, with pooled statistics")
     p.add_argument("--out", help="output folder (default: reports/compare-YYYYmmdd-HHMMSS)")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config; -1: all)")
+    add_cluster_arguments(p)
     add_params_argument(p)
     add_seed_arguments(p, "seed of the statistics (bootstrap resamples): run.seed")
     p.add_argument("--allow-own", action="store_true",
@@ -37,6 +40,23 @@ def add_seed_arguments(p, seed_help: str) -> None:
     p.add_argument("--seed", type=int, metavar="N", help=seed_help)
 
 
+def add_cluster_arguments(p) -> None:
+    """``--scheduler``, ``--cluster`` and the TLS files (``[run]``), shared with train."""
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask cluster of this scheduler, tcp://HOST:PORT (a trusted "
+                   "network only: Dask runs the pickled tasks it is sent) or tls://HOST:PORT "
+                   "(default: run.scheduler)")
+    p.add_argument("--cluster", metavar="local:N",
+                   help="start a Dask LocalCluster of N worker processes on this machine")
+    p.add_argument("--tls-ca-file", metavar="FILE",
+                   help="tls://: the CA certificate (default: run.tls_ca_file, else dask's "
+                   "distributed.comm.tls.ca-file)")
+    p.add_argument("--tls-cert", metavar="FILE",
+                   help="tls://: this client's certificate (distributed.comm.tls.client.cert)")
+    p.add_argument("--tls-key", metavar="FILE",
+                   help="tls://: this client's private key (distributed.comm.tls.client.key)")
+
+
 def overrides_from_args(args) -> dict:
     """Command-line flags as config overrides (shared by compare and train)."""
     ov = {}
@@ -47,9 +67,19 @@ def overrides_from_args(args) -> dict:
     if getattr(args, "metrics", None):
         ov.setdefault("metrics", {})["names"] = [s.strip() for s in args.metrics.split(",") if s.strip()]
     if getattr(args, "db", None):
-        ov.setdefault("corpus", {})["db"] = args.db
+        dbs = [args.db] if isinstance(args.db, str) else list(args.db)
+        ov.setdefault("corpus", {})["db"] = dbs[0] if len(dbs) == 1 else dbs
     if getattr(args, "jobs", None) is not None:
         ov.setdefault("run", {})["jobs"] = args.jobs
+    for flag, key in (("scheduler", "scheduler"), ("cluster", "cluster"),
+                      ("tls_ca_file", "tls_ca_file"), ("tls_cert", "tls_cert"),
+                      ("tls_key", "tls_key")):
+        if getattr(args, flag, None):
+            ov.setdefault("run", {})[key] = getattr(args, flag)
+    if getattr(args, "scheduler", None):
+        ov["run"].setdefault("cluster", "")  # the command line's scheduler wins
+    if getattr(args, "cluster", None):
+        ov["run"].setdefault("scheduler", "")
     if getattr(args, "seed", None) is not None:
         ov.setdefault("run", {})["seed"] = args.seed
     if getattr(args, "split_seed", None) is not None:
@@ -85,7 +115,7 @@ def run(args):
 
     from toolkit.config import load_config
     from toolkit.evaluation.compare import run_compare
-    from toolkit.evaluation.protocol import open_database
+    from toolkit.evaluation.protocol import database_files, open_database
     from toolkit.evaluation.results import write_results
     from toolkit.report.compare import render_report, terminal_table
     from toolkit.report.videos import videos_line
@@ -97,8 +127,10 @@ def run(args):
         params, training = read_params(args.params)
         ov["costs"] = costs_table(params)
     cfg = load_config(args.config, ov)
-    db = check_params_file(training, cfg, args.params)
     out = Path(args.out or f"reports/compare-{time.strftime('%Y%m%d-%H%M%S')}")
+    if len(database_files(cfg)) > 1:
+        return run_speakers(args, cfg, training, out)
+    db = check_params_file(training, cfg, args.params)
     db = db if db is not None else open_database(cfg)
     res = run_compare(cfg, db=db, allow_own=args.allow_own)
     write_results(res, out)
@@ -107,5 +139,39 @@ def run(args):
     print(terminal_table(res))
     print(f"\nwrote {out / 'results.json'}, {out / 'results.csv'}, {paths['html']}, {paths['md']} "
           f"({res['wall_seconds']:.0f} s)")
+    print(videos_line(paths["videos"], not args.no_embed))
+    return 0
+
+
+def run_speakers(args, cfg, training, out):
+    """Several databases: each speaker's results and report in ``OUT/speakers/NAME/``, the
+    pooled ones (a per-speaker table, blocked statistics) in ``OUT``."""
+    from toolkit.data.database import load_database
+    from toolkit.evaluation.compare import run_compare_speakers
+    from toolkit.evaluation.protocol import database_files, speaker_names
+    from toolkit.evaluation.results import write_results
+    from toolkit.report.compare import render_report, terminal_table
+    from toolkit.report.videos import videos_line
+
+    files = database_files(cfg)
+    dbs = []
+    for name, f in zip(speaker_names(files), files):
+        db = load_database(f)
+        check_params_file(training, cfg, args.params, db)
+        dbs.append((name, db))
+    pooled, per = run_compare_speakers(cfg, dbs, allow_own=args.allow_own)
+    for (name, db) in dbs:
+        sub = out / "speakers" / name
+        write_results(per[name], sub)
+        render_report(per[name], sub, db, embed=not args.no_embed)
+    write_results(pooled, out)
+    paths = render_report(pooled, out, None, embed=not args.no_embed,
+                          db_missing="several speakers were pooled: each speaker's report "
+                          "(speakers/NAME/report.html) has its videos")
+    print()
+    print(terminal_table(pooled))
+    print(f"\nwrote {out / 'results.json'}, {out / 'results.csv'}, {paths['html']}, "
+          f"{paths['md']} and per speaker {out / 'speakers'}/NAME/ "
+          f"({pooled['wall_seconds']:.0f} s)")
     print(videos_line(paths["videos"], not args.no_embed))
     return 0

@@ -1,6 +1,6 @@
 """`toolkit train`: train the unit-selection weights on the speaker's recorded sequences."""
 
-from toolkit.commands.compare import add_seed_arguments
+from toolkit.commands.compare import add_cluster_arguments, add_seed_arguments
 
 ORDER = 55
 
@@ -19,6 +19,7 @@ def register(sub):
     p.add_argument("--out", help="output folder (default: reports/train-FEATURES-SELECTOR); "
                    "an interrupted run in the same folder resumes")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config)")
+    add_cluster_arguments(p)
     add_seed_arguments(p, "seed of the training targets, the folds, the further search and "
                        "the statistics: run.seed")
     p.add_argument("--no-embed", action="store_true",

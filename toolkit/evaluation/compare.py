@@ -17,17 +17,24 @@ so is a metric that fails on one sequence.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 
 import numpy as np
 
+from toolkit.data.database import load_database
+from toolkit.errors import ConfigError
+from toolkit.evaluation.executor import make_executor
 from toolkit.evaluation.figures import illustrations
 from toolkit.evaluation.metrics import provided_inputs, select_metrics
 from toolkit.evaluation.protocol import (
+    database_files,
     light_database,
     open_database,
     score_path,
     select_one,
+    speaker_names,
     split_sequences,
 )
 from toolkit.evaluation.results import (
@@ -39,6 +46,7 @@ from toolkit.evaluation.results import (
 )
 from toolkit.evaluation.stats import (
     attainable,
+    blocked_bootstrap_ci,
     bootstrap_ci,
     min_signed_rank_p,
     pairwise_tests,
@@ -46,13 +54,12 @@ from toolkit.evaluation.stats import (
     tests_against_best,
 )
 from toolkit.features import fit_feature_space
-from toolkit.progress import progress as bar
 from toolkit.registry import get_feature_extractor, get_metric, get_selector
 from toolkit.selection.params import load_params
 
 
 def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool = False,
-                progress: bool | None = None, log=print) -> dict:
+                progress: bool | None = None, log=print, executor=None) -> dict:
     """Run a comparison and return the results dictionary (nothing is written here).
 
     Parameters
@@ -66,32 +73,183 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
     allow_own : bool
         Let a test sequence's own frames be candidates (a sanity check of the scoring:
         with ``alpha_c = 0`` the recording is reproduced almost exactly).
+    executor : toolkit.evaluation.executor.Executor, optional
+        Where the selections run (default: :func:`~toolkit.evaluation.executor.make_executor`
+        of ``[run]``: local joblib, a LocalCluster or a Dask scheduler).
     """
-    from joblib import Parallel, delayed
-
+    if executor is None:
+        with make_executor(cfg["run"], jobs, log=log) as ex:
+            return run_compare(cfg, db=db, allow_own=allow_own, progress=progress, log=log,
+                               executor=ex)
     t_start = time.perf_counter()
-    feature_names = list(cfg["features"]["names"])
-    selector_names = list(cfg["selectors"]["names"])
-    for n in feature_names:
+    params = _check_plugins(cfg)
+    if db is None:
+        db = open_database(cfg)
+    job = _prepare(cfg, db, log, progress)
+    outputs = _select(executor, [job], params, allow_own, progress)[0]
+    results = _finish(cfg, job, outputs, params, allow_own)
+    results["wall_seconds"] = time.perf_counter() - t_start
+    return results
+
+
+def run_compare_speakers(cfg: dict, dbs=None, *, jobs: int | None = None,
+                         allow_own: bool = False, progress: bool | None = None, log=print,
+                         executor=None) -> tuple[dict, dict]:
+    """Compare on several databases (speakers) in one run: per speaker and pooled.
+
+    Each database keeps its own split and its own feature fits; the selections of all of
+    them run in one parallel map. The pooled results hold every test sequence of every
+    speaker (named ``speaker:sequence``, each with its ``speaker``), and their statistics
+    take the speaker as a block: intervals resample within speakers, paired tests rank
+    within speakers (:func:`summarise` with ``blocks``). A metric is pooled where every
+    speaker has it.
+
+    Parameters
+    ----------
+    cfg : dict
+        A configuration; ``corpus.db`` lists the database files unless ``dbs`` is given.
+    dbs : list of (name, Database), optional
+        The speakers and their databases (default: the files of ``corpus.db``, named by
+        :func:`~toolkit.evaluation.protocol.speaker_names`).
+
+    Returns
+    -------
+    pooled : dict
+        The results dictionary (kind ``compare``) over all speakers, with ``speakers``
+        (name -> corpus, split, features, summary of that speaker alone).
+    per_speaker : dict
+        Name -> that speaker's own results, as :func:`run_compare` gives them.
+    """
+    if executor is None:
+        with make_executor(cfg["run"], jobs, log=log) as ex:
+            return run_compare_speakers(cfg, dbs, allow_own=allow_own, progress=progress,
+                                        log=log, executor=ex)
+    t_start = time.perf_counter()
+    params = _check_plugins(cfg)
+    if dbs is None:
+        files = database_files(cfg)
+        if not files:
+            raise ConfigError("corpus.db names no database file; several speakers need "
+                              "--db FILE once per speaker (or a list in corpus.db)")
+        dbs = list(zip(speaker_names(files), (load_database(f) for f in files)))
+    names = [n for n, _ in dbs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"speaker names must differ, got {names}")
+    jobs_ = [_prepare(cfg, db, log, progress, speaker=n) for n, db in dbs]
+    outputs = _select(executor, jobs_, params, allow_own, progress)
+    per_speaker = {}
+    for (name, _), job, outs in zip(dbs, jobs_, outputs):
+        t0 = time.perf_counter()
+        per_speaker[name] = _finish(cfg, job, outs, params, allow_own)
+        per_speaker[name]["speaker"] = name
+        per_speaker[name]["wall_seconds"] = time.perf_counter() - t0
+    pooled = pool_speakers(per_speaker, cfg)
+    pooled["wall_seconds"] = time.perf_counter() - t_start
+    return pooled, per_speaker
+
+
+def pool_speakers(per_speaker: dict, cfg: dict) -> dict:
+    """The pooled results of several speakers' results (see :func:`run_compare_speakers`)."""
+    first = next(iter(per_speaker.values()))
+    metric_sets = [set(r["metrics"]) for r in per_speaker.values()]
+    metrics = {m: meta for m, meta in first["metrics"].items()
+               if all(m in ms for ms in metric_sets)}
+    combos: dict[str, dict] = {}
+    blocks: dict[str, str] = {}
+    for name, r in per_speaker.items():
+        for key, c in r["combinations"].items():
+            pc = combos.setdefault(key, {"features": c["features"], "selector": c["selector"],
+                                         "status": "ok", "error": None, "sequences": {},
+                                         "cost": None, "speakers": {}})
+            pc["speakers"][name] = c["status"]
+            if c["status"] != "ok":
+                pc["status"] = "failed"
+                pc["error"] = pc["error"] or f"{name}: {c['error']}"
+            for seq, m in c["sequences"].items():
+                k = f"{name}:{seq}"
+                pc["sequences"][k] = {**m, "speaker": name, "sequence": seq}
+                blocks[k] = name
+    for key, pc in combos.items():
+        costs = [(r["combinations"][key]["cost"], len(r["split"]["test"]))
+                 for r in per_speaker.values() if r["combinations"][key]["cost"]]
+        if costs:  # weighted by each speaker's test sequences
+            w = np.array([n for _, n in costs], float)
+            pc["cost"] = {k: float(np.average([c[k] for c, _ in costs], weights=w))
+                          for k in costs[0][0]}
+    features = {}
+    for f in first["features"]:
+        infos = {n: r["features"][f] for n, r in per_speaker.items()}
+        bad = [(n, i) for n, i in infos.items() if not i["ok"]]
+        if bad:
+            features[f] = {"ok": False, "error": "; ".join(f"{n}: {i['error']}" for n, i in bad)}
+            continue
+        i0 = next(iter(infos.values()))
+        features[f] = {"ok": True, "params": i0["params"], "version": i0["version"],
+                       "dim": i0["dim"],
+                       "fit_seconds": float(sum(i["fit_seconds"] for i in infos.values())),
+                       "cache_hit": all(i["cache_hit"] for i in infos.values()),
+                       "wall_seconds": float(sum(i["wall_seconds"] for i in infos.values()))}
+    corpora = {n: r["corpus"] for n, r in per_speaker.items()}
+    fps = sorted({c["fps"] for c in corpora.values()})
+    digest = hashlib.sha256(json.dumps([[n, c["content_hash"]] for n, c in corpora.items()])
+                            .encode()).hexdigest()
+    pooled = {
+        "schema": RESULTS_SCHEMA,
+        "schema_version": RESULTS_VERSION,
+        "kind": "compare",
+        "config": cfg,
+        "cost_params": first["cost_params"],
+        "allow_own": first["allow_own"],
+        "environment": first["environment"],
+        "plugins": first["plugins"],
+        "corpus": {"path": ", ".join(str(c["path"]) for c in corpora.values()),
+                   "content_hash": digest,
+                   "samples": int(sum(c["samples"] for c in corpora.values())),
+                   "sequences": int(sum(c["sequences"] for c in corpora.values())),
+                   "fps": fps[0] if len(fps) == 1 else fps,
+                   "synthetic": all(c["synthetic"] for c in corpora.values()),
+                   "provenance": {n: c["provenance"] for n, c in corpora.items()}},
+        "split": {"test": [f"{n}:{s}" for n, r in per_speaker.items()
+                           for s in r["split"]["test"]],
+                  "train_sequences": int(sum(r["split"]["train_sequences"]
+                                             for r in per_speaker.values()))},
+        "features": features,
+        "combinations": combos,
+        "metrics": metrics,
+        "speakers": {n: {"corpus": r["corpus"], "split": r["split"], "features": r["features"],
+                         "summary": r["summary"]} for n, r in per_speaker.items()},
+        "block": "speaker",
+    }
+    pooled["summary"] = summarise(combos, metrics, cfg["metrics"]["bootstrap"],
+                                  cfg["metrics"]["alpha"], cfg["run"]["seed"], blocks=blocks)
+    # the figures' example sequence: the first speaker's
+    pooled["illustrations"] = first.get("illustrations", {})
+    return pooled
+
+
+def _check_plugins(cfg):
+    for n in cfg["features"]["names"]:
         get_feature_extractor(n)
-    for n in selector_names:
+    for n in cfg["selectors"]["names"]:
         get_selector(n)
     for n in cfg["metrics"]["names"]:
         get_metric(n)
-    params = load_params(cfg["costs"])
-    if db is None:
-        db = open_database(cfg)
-    metrics = select_metrics(cfg["metrics"]["names"], provided_inputs(db),
-                             where=f"database {db.path or '(in memory)'}")
+    return load_params(cfg["costs"])
+
+
+def _prepare(cfg, db, log, progress, speaker=None) -> dict:
+    """One database's split, metrics and feature spaces (fitted on its training sequences)."""
+    where = f"database {db.path or '(in memory)'}"
+    metrics = select_metrics(cfg["metrics"]["names"], provided_inputs(db), where=where)
     test_os = split_sequences(db, cfg["split"]["test_fraction"], cfg["split"]["seed"],
                               cfg["split"]["test_sequences"])
-    jobs = cfg["run"]["jobs"] if jobs is None else jobs
-    log(f"database {db.path or '(in memory)'}: {len(db)} samples, {db.n_sequences} sequences; "
+    who = f"speaker {speaker}, " if speaker else ""
+    log(f"{who}{where}: {len(db)} samples, {db.n_sequences} sequences; "
         f"{len(test_os)} held out for testing")
 
-    # 1. feature spaces, fitted on the training sequences only (cached on disk)
+    # feature spaces, fitted on the training sequences only (cached on disk)
     spaces, feature_info = {}, {}
-    for name in feature_names:
+    for name in cfg["features"]["names"]:
         fparams = cfg["features"]["params"].get(name, {})
         t0 = time.perf_counter()
         try:
@@ -109,17 +267,43 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
         }
         log(f"  feature space {name}: d={space.features.shape[1]}, "
             f"{'cached' if space.cache_hit else f'fitted in {space.fit_seconds:.1f} s'}")
+    tasks = [(f, s, o) for f in spaces for s in cfg["selectors"]["names"] for o in test_os]
+    return {"db": db, "metrics": metrics, "test_os": test_os, "spaces": spaces,
+            "feature_info": feature_info, "tasks": tasks, "cfg": cfg}
 
-    # 2. selections, in parallel
-    light = light_database(db)
-    tasks = [(f, s, o) for f in spaces for s in selector_names for o in test_os]
-    sel_params = {s: dict(cfg["selectors"]["params"].get(s, {})) for s in selector_names}
-    work = (delayed(select_one)(light, spaces[f].features, o, test_os, s, sel_params[s], params,
-                                 allow_own) for f, s, o in tasks)
-    it = Parallel(n_jobs=jobs, return_as="generator")(work)
-    outputs = list(bar(it, total=len(tasks), desc="selecting", unit="seq", show=progress))
 
-    # 3. scoring against the recordings
+def _select(executor, jobs: list, params, allow_own, progress) -> list:
+    """The selections of every prepared database, in one parallel map.
+
+    The light database and each feature matrix are shared with the workers once
+    (:meth:`~toolkit.evaluation.executor.Executor.share`); returns per job the outputs of
+    :func:`select_one` in the order of its tasks.
+    """
+    work, owner = [], []
+    for j, job in enumerate(jobs):
+        cfg = job["cfg"]
+        light = executor.share(light_database(job["db"]))
+        feats = {f: executor.share(sp.features) for f, sp in job["spaces"].items()}
+        sel_params = {s: dict(cfg["selectors"]["params"].get(s, {}))
+                      for s in cfg["selectors"]["names"]}
+        for f, s, o in job["tasks"]:
+            work.append((light, feats[f], o, job["test_os"], s, sel_params[s], params,
+                         allow_own))
+            owner.append(j)
+    outs = executor.map(select_one, work, failed=lambda e: {"ok": False, "error": e},
+                        desc="selecting", unit="seq", progress=progress)
+    per = [[] for _ in jobs]
+    for j, out in zip(owner, outs):
+        per[j].append(out)
+    return per
+
+
+def _finish(cfg, job, outputs, params, allow_own) -> dict:
+    """Scores against the recordings, and the results dictionary of one database."""
+    db, spaces, test_os = job["db"], job["spaces"], job["test_os"]
+    feature_info, metrics = job["feature_info"], job["metrics"]
+    feature_names = list(cfg["features"]["names"])
+    selector_names = list(cfg["selectors"]["names"])
     combos: dict[str, dict] = {}
     for f in feature_names:
         for s in selector_names:
@@ -129,7 +313,7 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
             if not feature_info[f]["ok"]:
                 combos[key].update(status="failed", error=feature_info[f]["error"])
     paths = {}
-    for (f, s, o), out in zip(tasks, outputs):
+    for (f, s, o), out in zip(job["tasks"], outputs):
         key = f"{f}/{s}"
         name = db.sequence_names[o]
         if not out["ok"]:
@@ -174,7 +358,6 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
     results["summary"] = summarise(combos, results["metrics"], cfg["metrics"]["bootstrap"],
                                    cfg["metrics"]["alpha"], cfg["run"]["seed"])
     results["illustrations"] = illustrations(db, spaces, paths, test_os, cfg)
-    results["wall_seconds"] = time.perf_counter() - t_start
     return results
 
 
@@ -212,7 +395,8 @@ def common_sequences(combos: dict) -> tuple[list, list]:
     return keys, [s for s in done[keys[0]] if s in shared]
 
 
-def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int) -> dict:
+def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int, *,
+              blocks: dict | None = None) -> dict:
     """Means with BCa bootstrap CIs, the best combination and paired tests, per metric.
 
     Every statistic of a metric is taken over the same sequences for all combinations: the
@@ -233,6 +417,11 @@ def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int)
         not tested: they measure the machine, not the synthesis; a metric that needs the
         feature coordinates is in each feature space's own units, so it is neither ranked
         nor tested across feature spaces).
+    blocks : dict, optional
+        Sequence -> block (the speaker, when several databases are pooled): the intervals
+        resample within blocks (:func:`~toolkit.evaluation.stats.blocked_bootstrap_ci`) and
+        the paired tests rank within blocks
+        (:func:`~toolkit.evaluation.stats.blocked_signed_rank`).
 
     Returns
     -------
@@ -259,8 +448,12 @@ def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int)
         per_metric[metric] = {k: {s: combos[k]["sequences"][s][metric] for s in seqs}
                               for k in have}
         for k in have:
-            mean, lo, hi, n = bootstrap_ci(list(per_metric[metric][k].values()), n_boot,
-                                           seed=seed)
+            vals = list(per_metric[metric][k].values())
+            if blocks is None:
+                mean, lo, hi, n = bootstrap_ci(vals, n_boot, seed=seed)
+            else:
+                mean, lo, hi, n = blocked_bootstrap_ci(
+                    vals, [blocks[s] for s in per_metric[metric][k]], n_boot, seed=seed)
             means[k][metric] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": n}
     best, vs_best, tests = {}, {}, {}
     for metric, per in per_metric.items():
@@ -268,7 +461,8 @@ def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int)
         timing = "timing" in meta["needs"]
         own_units = "features" in meta["needs"]
         if not timing and len(per) > 1:
-            rows = pairwise_tests(per, alpha, groups=space if own_units else None)
+            rows = pairwise_tests(per, alpha, groups=space if own_units else None,
+                                  blocks=blocks)
             if rows:
                 tests[metric] = rows
         cand = {k: means[k][metric]["mean"] for k in per
@@ -284,7 +478,7 @@ def summarise(combos: dict, metrics: dict, n_boot: int, alpha: float, seed: int)
             "best": best[metric], "n_tests": m, "n_sequences": n,
             "min_p_holm": min(1.0, m * min_signed_rank_p(n)),
             "attainable": attainable(n, m, alpha), "sequences_needed": sequences_needed(m, alpha),
-            "tests": tests_against_best(per, best[metric], alpha),
+            "tests": tests_against_best(per, best[metric], alpha, blocks=blocks),
         }
     return {"common": {"sequences": common, "n": len(common),
                        "of": len({s for c in combos.values() for s in c["sequences"]}),

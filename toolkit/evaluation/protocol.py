@@ -41,9 +41,49 @@ from toolkit.speaker.builtin import builtin_database
 def open_database(cfg: dict):
     """The database named in ``cfg['corpus']['db']``, or the cached built-in speaker."""
     c = cfg["corpus"]
-    if c["db"]:
-        return load_database(c["db"])
+    db = c["db"]
+    if isinstance(db, list):
+        if len(db) != 1:
+            raise ConfigError(f"corpus.db names {len(db)} databases; this command takes one "
+                              "(only `toolkit compare` compares several speakers)")
+        db = db[0]
+    if db:
+        return load_database(db)
     return builtin_database(c["minutes"], c["fps"], c["size"], c["seed"])
+
+
+def database_files(cfg: dict) -> list[str]:
+    """The database files ``cfg['corpus']['db']`` names (a list; empty: the built-in)."""
+    db = cfg["corpus"]["db"]
+    return [str(x) for x in db] if isinstance(db, list) else ([str(db)] if db else [])
+
+
+def speaker_names(paths) -> list[str]:
+    """A name per database file for reports and results: the file's stem, or
+    ``folder-stem`` where two stems are equal.
+
+    Raises
+    ------
+    ConfigError
+        When a file is named twice, or two files still get the same name.
+    """
+    from pathlib import Path
+
+    paths = [Path(p) for p in paths]
+    seen = {}
+    for p in paths:
+        key = str(p.resolve())
+        if key in seen:
+            raise ConfigError(f"corpus.db names {p} twice; give each database once")
+        seen[key] = p
+    stems = [p.stem for p in paths]
+    names = [f"{p.resolve().parent.name}-{p.stem}" if stems.count(p.stem) > 1 else p.stem
+             for p in paths]
+    for n in names:
+        if names.count(n) > 1:
+            raise ConfigError(f"corpus.db: two databases would both be called speaker {n!r}; "
+                              "rename one of the files")
+    return names
 
 
 def split_sequences(db, fraction: float = 0.1, seed: int = 0, names=()) -> list[int]:

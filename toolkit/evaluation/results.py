@@ -35,7 +35,7 @@ def environment() -> dict:
 
     pk = {}
     for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-contrib-python-headless",
-                 "pymetis", "umap-learn", "torch", "joblib"):
+                 "pymetis", "umap-learn", "torch", "joblib", "dask", "distributed"):
         try:
             pk[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -125,7 +125,8 @@ def write_results(results: dict, out_dir) -> Path:
 
 
 def results_csv(results: dict) -> str:
-    """One row per combination and test sequence, every metric a column.
+    """One row per combination and test sequence, every metric a column (and, for several
+    speakers pooled, the speaker first).
 
     For a training run: one row per test sequence and parameter set (trained, default).
     """
@@ -146,18 +147,21 @@ def results_csv(results: dict) -> str:
                     row.append(f"{v:.6g}" if isinstance(v, float) else v)
                 w.writerow(row)
         return buf.getvalue()
-    w.writerow(cols)
+    # several speakers pooled: the speaker is a column, the sequence its own name
+    speakers = "speakers" in results
+    w.writerow((["speaker"] if speakers else []) + cols)
     for c in results["combinations"].values():
         for seq, m in c["sequences"].items():
-            row = [c["features"], c["selector"], seq, m.get("status", "ok")]
+            row = [c["features"], c["selector"], m.get("sequence", seq) if speakers else seq,
+                   m.get("status", "ok")]
             for k in cols[4:-1]:
                 v = m.get(k, "")
                 row.append(f"{v:.6g}" if isinstance(v, float) else v)
             row.append(m.get("error") or _metric_errors(m))
-            w.writerow(row)
+            w.writerow(([m.get("speaker", "")] if speakers else []) + row)
         if not c["sequences"]:
-            w.writerow([c["features"], c["selector"], "", c["status"]] + [""] * (len(cols) - 5)
-                       + [c["error"] or ""])
+            w.writerow(([""] if speakers else []) + [c["features"], c["selector"], "",
+                       c["status"]] + [""] * (len(cols) - 5) + [c["error"] or ""])
     return buf.getvalue()
 
 

@@ -94,6 +94,108 @@ def signed_rank(a, b) -> dict:
     return out
 
 
+def blocked_signed_rank(a, b, blocks) -> dict:
+    """Two-sided signed-rank test of paired values ``a - b`` with blocks (stratified).
+
+    The pairs of several speakers are pooled with the speaker as a block: the absolute
+    differences are ranked within their block (midranks for ties), and the statistic is
+    the sum over blocks of the ranks of the positive differences. Under the null
+    hypothesis every difference's sign is a fair coin, independently, so its distribution
+    is the convolution of the blocks' signed-rank distributions: computed exactly
+    (the ranks are multiples of 1/2) unless that is large (more than 5e7 steps), then by
+    the normal approximation with the tie-corrected variance. Ranking within blocks keeps
+    a speaker with larger differences (a larger mouth in pixels) from outweighing the
+    others; with one block this is the exact Wilcoxon signed-rank test. Pairs with a NaN
+    and zero differences are dropped, as in :func:`signed_rank`.
+
+    Parameters
+    ----------
+    a, b : sequence of float
+        Paired values.
+    blocks : sequence
+        The block (speaker) of each pair.
+
+    Returns
+    -------
+    dict
+        As :func:`signed_rank`, plus ``blocks`` (blocks with a non-zero difference).
+    """
+    from scipy.stats import norm, rankdata
+
+    a = np.asarray(a, float).reshape(-1)
+    b = np.asarray(b, float).reshape(-1)
+    blk = np.asarray(list(blocks), dtype=object).reshape(-1)
+    if not len(a) == len(b) == len(blk):
+        raise ValueError(f"a, b and blocks differ in length ({len(a)}, {len(b)}, {len(blk)})")
+    ok = np.isfinite(a) & np.isfinite(b)
+    d, blk = a[ok] - b[ok], blk[ok]
+    out = {"n": int(len(d)), "n_nonzero": int(np.count_nonzero(d)), "statistic": float("nan"),
+           "p": float("nan"), "median_diff": float(np.median(d)) if len(d) else float("nan"),
+           "blocks": 0}
+    nz = d != 0
+    d, blk = d[nz], blk[nz]
+    if len(d) < 2:
+        return out
+    ranks2, positive = [], []
+    names = list(dict.fromkeys(blk.tolist()))
+    for name in names:
+        sel = np.array([x == name for x in blk])
+        r = rankdata(np.abs(d[sel]))  # midranks: multiples of 1/2
+        ranks2.append(np.rint(2 * r).astype(np.int64))
+        positive.append(d[sel] > 0)
+    r2 = np.concatenate(ranks2)
+    pos = np.concatenate(positive)
+    t2 = int(r2[pos].sum())
+    total = int(r2.sum())
+    if total * len(r2) <= 5e7:
+        dist = np.zeros(total + 1)
+        dist[0] = 1.0
+        top = 0
+        for r in r2:  # each difference adds its rank with probability 1/2
+            dist[r:top + r + 1] += dist[:top + 1].copy()
+            dist[:top + r + 1] *= 0.5
+            top += int(r)
+        p = 2 * min(dist[:t2 + 1].sum(), dist[t2:].sum())
+    else:
+        mean, var = total / 2, float(np.sum(r2.astype(float) ** 2)) / 4
+        z = (t2 - mean) / np.sqrt(var)
+        p = 2 * norm.sf(abs(z))
+    out.update(statistic=t2 / 2, p=float(min(1.0, p)), blocks=len(names))
+    return out
+
+
+def blocked_bootstrap_ci(values, blocks, n_resamples: int = 2000, level: float = 0.95,
+                         seed: int = 0):
+    """Mean over all values and a stratified bootstrap interval, resampling within blocks.
+
+    Each resample draws, within every block (speaker), as many values as the block has,
+    with replacement; the interval is the percentile interval of the resampled means (BCa's
+    jackknife acceleration is not defined for strata here). NaNs are dropped. Returns
+    ``(mean, low, high, n)`` as :func:`bootstrap_ci`.
+    """
+    x = np.asarray(values, float).reshape(-1)
+    blk = np.asarray(list(blocks), dtype=object).reshape(-1)
+    if len(x) != len(blk):
+        raise ValueError(f"values and blocks differ in length ({len(x)}, {len(blk)})")
+    ok = np.isfinite(x)
+    x, blk = x[ok], blk[ok]
+    n = len(x)
+    if n == 0:
+        return float("nan"), float("nan"), float("nan"), 0
+    mean = float(x.mean())
+    if n < 2:
+        return mean, float("nan"), float("nan"), n
+    if np.all(x == x[0]):
+        return mean, mean, mean, n
+    rng = np.random.default_rng(seed)
+    sums = np.zeros(int(n_resamples))
+    for name in dict.fromkeys(blk.tolist()):
+        v = x[np.array([b == name for b in blk])]
+        sums += v[rng.integers(0, len(v), (int(n_resamples), len(v)))].sum(axis=1)
+    lo, hi = np.quantile(sums / n, [(1 - level) / 2, (1 + level) / 2])
+    return mean, float(lo), float(hi), n
+
+
 def paired_wilcoxon(a, b):
     """``(statistic, p_value, n_pairs)`` of :func:`signed_rank`."""
     r = signed_rank(a, b)
@@ -147,13 +249,16 @@ def _adjust(rows: list, alpha: float) -> list:
     return rows
 
 
-def _paired(per_combo: dict, x: str, y: str) -> dict:
+def _paired(per_combo: dict, x: str, y: str, blocks: dict | None = None) -> dict:
     common = sorted(set(per_combo[x]) & set(per_combo[y]))
-    r = signed_rank([per_combo[x][s] for s in common], [per_combo[y][s] for s in common])
+    a, b = [per_combo[x][s] for s in common], [per_combo[y][s] for s in common]
+    r = signed_rank(a, b) if blocks is None else \
+        blocked_signed_rank(a, b, [blocks[s] for s in common])
     return {"a": x, "b": y, **r}
 
 
-def tests_against_best(per_combo: dict, best: str, alpha: float = 0.05) -> list:
+def tests_against_best(per_combo: dict, best: str, alpha: float = 0.05, *,
+                       blocks: dict | None = None) -> list:
     """Paired tests of every combination against the best one, for one metric.
 
     ``per_combo`` maps a combination name to a dict ``sequence -> value``; each test pairs
@@ -162,12 +267,14 @@ def tests_against_best(per_combo: dict, best: str, alpha: float = 0.05) -> list:
     ``k - 1`` tests only. Each row: ``a`` (the best), ``b``, ``n``, ``n_nonzero``,
     ``statistic``, ``p``, ``median_diff`` (``a - b``), ``p_holm``, ``significant`` and
     ``attainable`` (whether ``n_nonzero`` differences could give significance at all).
+    With ``blocks`` (sequence -> speaker) each test is :func:`blocked_signed_rank`.
     """
-    rows = [_paired(per_combo, best, k) for k in sorted(per_combo) if k != best]
+    rows = [_paired(per_combo, best, k, blocks) for k in sorted(per_combo) if k != best]
     return _adjust(rows, alpha)
 
 
-def pairwise_tests(per_combo: dict, alpha: float = 0.05, *, groups: dict | None = None) -> list:
+def pairwise_tests(per_combo: dict, alpha: float = 0.05, *, groups: dict | None = None,
+                   blocks: dict | None = None) -> list:
     """Paired tests between every two combinations, for one metric (supplementary).
 
     Holm-adjusted over the pairs of this metric. With ``groups`` (combination -> group),
@@ -176,4 +283,4 @@ def pairwise_tests(per_combo: dict, alpha: float = 0.05, *, groups: dict | None 
     """
     pairs = [(x, y) for x, y in itertools.combinations(sorted(per_combo), 2)
              if groups is None or groups[x] == groups[y]]
-    return _adjust([_paired(per_combo, x, y) for x, y in pairs], alpha)
+    return _adjust([_paired(per_combo, x, y, blocks) for x, y in pairs], alpha)

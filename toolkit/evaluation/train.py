@@ -142,8 +142,12 @@ class Evaluator:
     """
 
     def __init__(self, db, space, targets_os, exclude_os, selector_name, selector_params,
-                 objective, jobs=1, store=None):
+                 objective, jobs=1, store=None, executor=None):
+        from toolkit.evaluation.executor import Executor
+
         self.db = db
+        #: where the selections run (:mod:`toolkit.evaluation.executor`)
+        self.executor = executor if executor is not None else Executor(jobs)
         self.space = space
         self.targets_os = list(targets_os)
         self.exclude_os = list(exclude_os)
@@ -187,34 +191,10 @@ class Evaluator:
     def __call__(self, params, tag: str = "", sequences=None) -> dict:
         """Scores of ``params`` on ``sequences`` (os numbers; default all targets): per
         sequence and their means (``lip``, ``smooth``, ``jumps_per_s``, ``mean_run``)."""
-        from joblib import Parallel, delayed
-
         seqs = self.targets_os if sequences is None else [int(o) for o in sequences]
         k = self.key(params)
-        have = self.done.setdefault(k, {})
-        self.tags.setdefault(k, tag)
-        todo = [o for o in seqs if self.names[o] not in have]
-        if todo:
-            if self._light is None:
-                self._light = light_database(self.db)
-            work = (delayed(select_one)(self._light, self.space.features, o,
-                                         self.exclude_os + [o], self.selector_name,
-                                         self.selector_params, params, False)
-                    for o in todo)
-            outs = Parallel(n_jobs=self.jobs)(work)
-            fresh = {}
-            for o, out in zip(todo, outs):
-                if not out["ok"]:
-                    raise RuntimeError(f"selection failed on {self.names[o]}: {out['error']}")
-                m = score_path(self.db, self.space.features, o, out["indices"], out["seconds"])
-                fresh[self.names[o]] = {"lip": lip_sync_error(m, self.objective),
-                                        "smooth": smoothness(m),
-                                        "jumps_per_s": m["jumps_per_s"],
-                                        "mean_run": m["mean_run"]}
-            have.update(fresh)
-            if self.store:
-                self._append({"ident": self.ident, "key": k, "tag": tag,
-                              "params": params.to_dict(), "per_sequence": fresh})
+        self._fill([params], tag, seqs)
+        have = self.done[k]
         per = {self.names[o]: have[self.names[o]] for o in seqs}
         rec = {"key": k, "tag": self.tags[k], "params": params.to_dict(), "per_sequence": per}
         for name in ("lip", "smooth", "jumps_per_s", "mean_run"):
@@ -222,6 +202,53 @@ class Evaluator:
             rec[name] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
         return rec
 
+
+    def many(self, params_list, tag: str = "", sequences=None, progress=None,
+             desc: str | None = None) -> list[dict]:
+        """``[self(p, tag, sequences) for p in params_list]``, with every selection they
+        need run in one parallel map (the points of a grid are independent)."""
+        seqs = self.targets_os if sequences is None else [int(o) for o in sequences]
+        self._fill(list(params_list), tag, seqs, progress, desc)
+        return [self(p, tag, seqs) for p in params_list]
+
+    def _fill(self, params_list, tag, seqs, progress=None, desc=None) -> None:
+        """Synthesise and score what ``done`` lacks of ``params_list`` x ``seqs``."""
+        work, seen = [], set()
+        for params in params_list:
+            k = self.key(params)
+            have = self.done.setdefault(k, {})
+            self.tags.setdefault(k, tag)
+            for o in seqs:
+                if self.names[o] not in have and (k, o) not in seen:
+                    seen.add((k, o))
+                    work.append((params, k, o))
+        if not work:
+            return
+        if self._light is None:
+            # sent to the workers once (a cluster keeps them for every evaluation)
+            self._light = (self.executor.share(light_database(self.db)),
+                           self.executor.share(self.space.features))
+        light, feats = self._light
+        outs = self.executor.map(
+            select_one, [(light, feats, o, self.exclude_os + [o], self.selector_name,
+                          self.selector_params, params, False) for params, _, o in work],
+            failed=lambda e: {"ok": False, "error": e}, desc=desc, unit="seq",
+            progress=progress if desc else False)
+        fresh: dict[str, dict] = {}
+        for (params, k, o), out in zip(work, outs):
+            if not out["ok"]:
+                raise RuntimeError(f"selection failed on {self.names[o]}: {out['error']}")
+            m = score_path(self.db, self.space.features, o, out["indices"], out["seconds"])
+            fresh.setdefault(k, {})[self.names[o]] = {
+                "lip": lip_sync_error(m, self.objective), "smooth": smoothness(m),
+                "jumps_per_s": m["jumps_per_s"], "mean_run": m["mean_run"]}
+        for params in params_list:
+            k = self.key(params)
+            if k in fresh:
+                self.done[k].update(fresh[k])
+                if self.store:
+                    self._append({"ident": self.ident, "key": k, "tag": tag,
+                                  "params": params.to_dict(), "per_sequence": fresh.pop(k)})
 
     def _append(self, rec: dict) -> None:
         self.store.parent.mkdir(parents=True, exist_ok=True)
@@ -264,8 +291,8 @@ def choose_params(ev: Evaluator, sequences, base, tc: dict, seed: int, progress=
     from toolkit.progress import progress as bar
 
     ratios = grid_ratios(tc)
-    grid = [ev(base.replace(alpha_t=1.0, alpha_c=float(r)), "grid", sequences)
-            for r in bar(ratios, desc=f"ratio grid{what}", unit="pt", show=progress)]
+    grid = ev.many([base.replace(alpha_t=1.0, alpha_c=float(r)) for r in ratios], "grid",
+                   sequences, progress=progress, desc=f"ratio grid{what}")
     best_i = int(np.argmin(np.nan_to_num([g["lip"] for g in grid], nan=np.inf)))
 
     # derivative-free refinement in log r around the best grid point
@@ -385,10 +412,18 @@ def compare_trained_with_default(test: dict, n_boot: int, alpha: float, seed: in
 
 
 def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=None,
-              jobs=None, progress=None, log=print) -> dict:
-    """Train the cost parameters; returns the results dictionary (kind ``train``)."""
-    from joblib import Parallel, delayed
+              jobs=None, progress=None, log=print, executor=None) -> dict:
+    """Train the cost parameters; returns the results dictionary (kind ``train``).
 
+    ``executor`` (:class:`toolkit.evaluation.executor.Executor`) runs the selections;
+    default: :func:`~toolkit.evaluation.executor.make_executor` of ``[run]``.
+    """
+    if executor is None:
+        from toolkit.evaluation.executor import make_executor
+
+        with make_executor(cfg["run"], jobs, log=log) as ex:
+            return run_train(cfg, feature_name, selector_name, out_dir, db=db, jobs=jobs,
+                             progress=progress, log=log, executor=ex)
     from toolkit.features import fit_feature_space
     from toolkit.registry import get_feature_extractor, get_selector
 
@@ -430,7 +465,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
                               progress=progress)
     sel_params = dict(cfg["selectors"]["params"].get(selector_name, {}))
     ev = Evaluator(db, space, targets, test_os, selector_name, sel_params, lip_name, jobs,
-                   store=out_dir / "evaluations.jsonl")
+                   store=out_dir / "evaluations.jsonl", executor=executor)
     if ev.done:
         log(f"  resuming: {len(ev)} sequence evaluations already done in {ev.store}")
 
@@ -445,13 +480,15 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     cv, cv_summary = cross_validate(ev, targets, fold_of, base, tc, seed, progress)
 
     # 3. held-out test sequences: trained against default parameters
-    light = light_database(db)
+    light = executor.share(light_database(db))
+    feats = executor.share(space.features)
     test = {"trained": {}, "default": {}}
     work = [(label, o, p) for label, p in (("trained", trained), ("default", base))
             for o in test_os]
-    outs = Parallel(n_jobs=jobs)(delayed(select_one)(light, space.features, o, test_os,
-                                                      selector_name, sel_params, p, False)
-                                 for label, o, p in work)
+    outs = executor.map(select_one, [(light, feats, o, test_os, selector_name, sel_params, p,
+                                      False) for label, o, p in work],
+                        failed=lambda e: {"ok": False, "error": e},
+                        desc="held-out test", unit="seq", progress=progress)
     for (label, o, p), out in zip(work, outs):
         if not out["ok"]:
             raise RuntimeError(f"selection failed on {db.sequence_names[o]}: {out['error']}")

@@ -417,6 +417,11 @@ PAIRS_TEXT = ("Supplementary: every two combinations, Holm-adjusted over all pai
               "feature space.")
 
 
+def _fps(fps) -> str:
+    """A frame rate, or the several of pooled speakers."""
+    return ", ".join(f"{x:g}" for x in fps) if isinstance(fps, list) else f"{fps:g}"
+
+
 def _yes(v) -> str:
     return "yes" if v else "no"
 
@@ -427,7 +432,7 @@ def _sections(res):
     synthetic = "SYNTHETIC: the built-in procedural speaker" if corpus["synthetic"] else "recorded"
     intro = [
         f"Corpus: `{corpus['path']}` ({synthetic}), {corpus['samples']} samples, "
-        f"{corpus['sequences']} sequences at {corpus['fps']:g} fps, content hash "
+        f"{corpus['sequences']} sequences at {_fps(corpus['fps'])} fps, content hash "
         f"`{corpus['content_hash'][:16]}`.",
         f"Test sequences ({len(res['split']['test'])}, held out of the candidates and of every "
         f"feature fit): {', '.join(res['split']['test'])}.",
@@ -446,9 +451,49 @@ def _sections(res):
              for m, ts in res["summary"]["tests"].items() for t in ts]
     failed = [[k, c["error"]] for k, c in res["combinations"].items() if c["status"] != "ok"]
     header, rows = summary_rows(res)
+    if res.get("speakers"):
+        intro.append(f"{len(res['speakers'])} speakers pooled: " + "; ".join(
+            f"{n} (`{sp['corpus']['path']}`, {len(sp['split']['test'])} test sequences)"
+            for n, sp in res["speakers"].items()) + ". Each has its own split and feature fits; "
+            "the pooled statistics take the speaker as a block (intervals resample within "
+            "speakers, paired tests rank within speakers).")
     return {"intro": intro, "summary": (header, [better_row(res, header[1:])] + rows),
             "notes": statistics_notes(res), "ci": ci_rows(res), "vs_best": vs_best,
-            "pairs": pairs, "failed": failed}
+            "pairs": pairs, "failed": failed, "speakers": speaker_rows(res, header[1:])}
+
+
+SPEAKERS_TEXT = ("Each speaker alone: the mean over that speaker's test sequences, the best "
+                 "of the speaker marked * and those not significantly different from it ~ "
+                 "(tests within the speaker).")
+
+
+def speaker_rows(res, metrics):
+    """(header, rows) of the per-speaker table of pooled results (None for one database)."""
+    if not res.get("speakers"):
+        return None
+    header = ["speaker", "combination"] + list(metrics)
+    rows = []
+    for name, sp in res["speakers"].items():
+        summ = sp["summary"]
+        one = {"summary": summ, "combinations": res["combinations"]}
+        for k in res["combinations"]:
+            means = summ["means"].get(k) or {}
+            if not means:
+                continue
+            row = [name, k]
+            for m in metrics:
+                v = means.get(m)
+                if v is None:
+                    row.append("n/a")
+                    continue
+                cell = fmt(v["mean"])
+                if summ["best"].get(m) == k:
+                    cell += " *"
+                elif _not_worse_than_best(one, m, k):
+                    cell += " ~"
+                row.append(cell)
+            rows.append(row)
+    return header, rows
 
 
 def render_markdown(res, fig_names: dict, vids: Videos | None = None) -> str:
@@ -457,6 +502,8 @@ def render_markdown(res, fig_names: dict, vids: Videos | None = None) -> str:
     md += ["## Summary", "", legend(res).replace("* best", "`*` best").replace(
         "; ~ not", "; `~` not"), ""] + [f"{x}" for x in sec["notes"]] + [""]
     md += [md_table(*sec["summary"]), ""]
+    if sec["speakers"]:
+        md += ["## Per speaker", "", SPEAKERS_TEXT, "", md_table(*sec["speakers"]), ""]
     if vids is not None:
         md += markdown_section(vids)
     md += ["## Means with BCa bootstrap 95% confidence intervals", "",
@@ -500,6 +547,9 @@ def render_html(res, figs: dict, vids: Videos | None = None, embed: bool = True)
             "<h2>Summary</h2>", f"<p>{marks}</p>"]
     body += [f'<p class="note">{e(x)}</p>' for x in sec["notes"]]
     body += [html_table(*sec["summary"], "summary")]
+    if sec["speakers"]:
+        body += ["<h2>Per speaker</h2>", f'<p class="note">{e(SPEAKERS_TEXT)}</p>',
+                 html_table(*sec["speakers"])]
     if vids is not None:
         body += html_section(vids, embed)
     body += ["<h2>Means with BCa bootstrap 95% confidence intervals</h2>",
