@@ -24,9 +24,9 @@ carrying it. :meth:`Executor.map` runs one function over argument tuples and ret
 results in the order of the tuples, with a progress bar over completed tasks. On a
 cluster a task whose worker dies is run again on another worker by the scheduler (up to
 ``distributed.scheduler.allowed-failures`` times, default 3). The scheduler counts a
-death against every task the worker held, so the tasks that ran out of tries run once
-more, each alone: a task that raises, or whose tries all lost their worker even alone,
-gives ``failed(error)`` in its place and the others finish.
+death against every task the worker held, so the tasks that ran out of tries run again,
+each alone (:data:`ALONE_TRIES` times at most): a task that raises, or whose tries all
+lost their worker even alone, gives ``failed(error)`` in its place and the others finish.
 """
 
 from __future__ import annotations
@@ -43,6 +43,9 @@ from toolkit.progress import progress as bar
 
 _LOCAL = re.compile(r"^local:(\d+)$")
 _ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+
+#: Runs of a task alone after its tries on the shared cluster all lost their worker.
+ALONE_TRIES = 2
 
 #: Seconds to wait for a scheduler (and for a LocalCluster's workers) before giving up.
 CONNECT_TIMEOUT = 60
@@ -226,9 +229,12 @@ class Executor:
             # task a dying worker held, so one task that kills its worker takes others
             # with it. Each runs again alone; what fails alone is recorded as failed.
             for i in lost:
-                again = self._run(fn, arglist, [i], f"{name}-{token}-alone", out, None)
-                if again:
-                    out[i] = Failed(out[i].error)
+                for attempt in range(ALONE_TRIES):
+                    # (a worker the scheduler is just replacing can take a lone task down
+                    # with it: one lost try alone is not yet the task's fault)
+                    if not self._run(fn, arglist, [i], f"{name}-{token}-alone{attempt}", out,
+                                     None):
+                        break
                 pb.update(1)
         return out
 
