@@ -226,3 +226,16 @@ def test_blocked_bootstrap_resamples_within_blocks():
 def test_a_database_list_opens_its_files(small_corpus_path):
     db = open_database(load_config(overrides={"corpus": {"db": [str(small_corpus_path)]}}))
     assert db.content_hash == load_database(small_corpus_path).content_hash
+
+
+def test_toolkit_report_renders_pooled_results_without_videos_and_says_why(pooled_run,
+                                                                            tmp_path):
+    from toolkit.evaluation.results import write_results
+    from toolkit.report.videos import results_database
+
+    _, pooled, _ = pooled_run
+    db, why = results_database(pooled)
+    assert db is None and "speakers/NAME" in why
+    write_results(pooled, tmp_path)
+    assert main(["report", str(tmp_path / "results.json")]) == 0
+    assert "Per speaker" in (tmp_path / "report.md").read_text()

@@ -15,7 +15,8 @@ def register(sub):
     p.add_argument("--features", default="lle", help="feature space (default: lle)")
     p.add_argument("--selector", default="viterbi", help="selector (default: viterbi)")
     p.add_argument("--config", help="TOML experiment config ([train] table and the rest)")
-    p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
+    p.add_argument("--db", action="append", metavar="FILE",
+                   help="database file (default: the built-in speaker, cached)")
     p.add_argument("--out", help="output folder (default: reports/train-FEATURES-SELECTOR); "
                    "an interrupted run in the same folder resumes")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config)")

@@ -116,10 +116,15 @@ def results_database(res, db=None):
     """
     from toolkit.data.database import Database, load_database
 
+    if res.get("speakers"):
+        return None, ("several speakers were pooled: each speaker's report "
+                      "(speakers/NAME/results.json beside this file) has its videos")
     if db is not None and not isinstance(db, Database):
         db = load_database(db)
     if db is None:
-        c = (res.get("config") or {}).get("corpus") or {}
+        c = dict((res.get("config") or {}).get("corpus") or {})
+        if isinstance(c.get("db"), list):  # a list of one database
+            c["db"] = c["db"][0] if len(c["db"]) == 1 else ""
         if c.get("db"):
             if not Path(c["db"]).is_file():
                 return None, (f"the database {c['db']} is not there; pass it with --db to "
