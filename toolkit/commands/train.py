@@ -1,6 +1,6 @@
 """`toolkit train`: train the unit-selection weights on the speaker's recorded sequences."""
 
-from toolkit.commands.compare import add_seed_arguments
+from toolkit.commands.compare import add_cluster_arguments, add_seed_arguments
 
 ORDER = 55
 
@@ -15,10 +15,12 @@ def register(sub):
     p.add_argument("--features", default="lle", help="feature space (default: lle)")
     p.add_argument("--selector", default="viterbi", help="selector (default: viterbi)")
     p.add_argument("--config", help="TOML experiment config ([train] table and the rest)")
-    p.add_argument("--db", help="database file (default: the built-in speaker, cached)")
+    p.add_argument("--db", action="append", metavar="FILE",
+                   help="database file (default: the built-in speaker, cached)")
     p.add_argument("--out", help="output folder (default: reports/train-FEATURES-SELECTOR); "
                    "an interrupted run in the same folder resumes")
     p.add_argument("--jobs", type=int, help="parallel workers (default: from the config)")
+    add_cluster_arguments(p)
     add_seed_arguments(p, "seed of the training targets, the folds, the further search and "
                        "the statistics: run.seed")
     p.add_argument("--no-embed", action="store_true",

@@ -35,7 +35,7 @@ def environment() -> dict:
 
     pk = {}
     for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-contrib-python-headless",
-                 "pymetis", "umap-learn", "torch", "joblib"):
+                 "pymetis", "umap-learn", "torch", "joblib", "dask", "distributed"):
         try:
             pk[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -125,7 +125,8 @@ def write_results(results: dict, out_dir) -> Path:
 
 
 def results_csv(results: dict) -> str:
-    """One row per combination and test sequence, every metric a column.
+    """One row per combination and test sequence, every metric a column (and, for several
+    speakers pooled, the speaker first).
 
     A sweep of cost parameters adds a ``costs`` column after ``selector``: the cost setting
     of the combination (``alpha_c=0.1``). For a training run: one row per test sequence and
@@ -151,20 +152,22 @@ def results_csv(results: dict) -> str:
     swept_costs = any(c.get("costs") for c in results["combinations"].values())
     if swept_costs:
         cols.insert(2, "costs")
-    w.writerow(cols)
     lead = 5 if swept_costs else 4
+    # several speakers pooled: the speaker is a column, the sequence its own name
+    speakers = "speakers" in results
+    w.writerow((["speaker"] if speakers else []) + cols)
     for c in results["combinations"].values():
         head = [c["features"], c["selector"]] + ([c.get("costs") or ""] if swept_costs else [])
         for seq, m in c["sequences"].items():
-            row = head + [seq, m.get("status", "ok")]
+            row = head + [m.get("sequence", seq) if speakers else seq, m.get("status", "ok")]
             for k in cols[lead:-1]:
                 v = m.get(k, "")
                 row.append(f"{v:.6g}" if isinstance(v, float) else v)
             row.append(m.get("error") or _metric_errors(m))
-            w.writerow(row)
+            w.writerow(([m.get("speaker", "")] if speakers else []) + row)
         if not c["sequences"]:
-            w.writerow(head + ["", c["status"]] + [""] * (len(cols) - lead - 1)
-                       + [c["error"] or ""])
+            w.writerow(([""] if speakers else []) + head + ["", c["status"]]
+                       + [""] * (len(cols) - lead - 1) + [c["error"] or ""])
     return buf.getvalue()
 
 
