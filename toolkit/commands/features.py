@@ -86,7 +86,7 @@ def _fit_all(args, db, names, held_out, params, *, log=print):
         log(f"{name:<12} d={space.dim:<3} train {n_train} / held out {len(db) - n_train} "
             f"samples  {how}")
         # what the fit did beyond the usual (LLE: the joining of a disconnected graph)
-        for note in getattr(space.extractor, "fit_notes_", None) or ():
+        for note in space.fit_notes:
             log(f"{'':<12} note: {note}")
         spaces[name] = space
     return spaces

@@ -140,6 +140,9 @@ class FeatureSpace:
     exclude_os : tuple of int
         Held-out sequences.
     cache_path : str or None
+    fit_notes : tuple of str
+        What the fit did beyond the usual, from the extractor's ``fit_notes_`` (LLE: how a
+        disconnected neighbour graph was joined); kept in the cache with the space.
     """
 
     name: str
@@ -157,6 +160,7 @@ class FeatureSpace:
     exclude_os: tuple = ()
     cache_hit: bool = False
     cache_path: str | None = None
+    fit_notes: tuple = ()
     _refit: object = field(default=None, repr=False)
 
     @property
@@ -273,6 +277,7 @@ def _cache_meta(key: str, space: "FeatureSpace", state_json) -> bytes:
         "scale_extractor": float(space.scale_extractor),
         "scale_geometry": float(space.scale_geometry), "scale_total": float(space.scale_total),
         "fit_seconds": float(space.fit_seconds), "state": state_json,
+        "fit_notes": [str(n) for n in space.fit_notes],
     })
 
 
@@ -363,6 +368,9 @@ def _load_cached(path: Path, key: str, *, cls, params: dict, db, train: np.ndarr
                    and np.isfinite(v) for v in scales), f"bad scales {scales}")
         fit_seconds = meta.get("fit_seconds")
         _check(isinstance(fit_seconds, (int, float)), "bad fit_seconds")
+        notes = meta.get("fit_notes", [])
+        _check(isinstance(notes, list) and all(isinstance(n, str) for n in notes),
+               "bad fit_notes")
         extractor = None
         if meta.get("state") is not None:
             state = join_state(state_arrays, meta["state"])
@@ -374,7 +382,8 @@ def _load_cached(path: Path, key: str, *, cls, params: dict, db, train: np.ndarr
     space = FeatureSpace(
         features=features, column_names=names, train_mask=mask, scale_extractor=scales[0],
         scale_geometry=scales[1], scale_total=scales[2], fit_seconds=float(fit_seconds),
-        extractor=extractor, params=params, cache_hit=True, cache_path=str(path), **facts)
+        extractor=extractor, params=params, cache_hit=True, cache_path=str(path),
+        fit_notes=tuple(notes), **facts)
     if extractor is None:
         space._refit = _Refit(cls, params, db, np.flatnonzero(train))
     return space
@@ -548,6 +557,7 @@ def fit_feature_space(db, name, params: dict | None = None, *, exclude_os=(),
         train_mask=train, scale_extractor=s_e, scale_geometry=s_g, scale_total=s_t,
         fit_seconds=fit_seconds, extractor=extractor, db_hash=db.content_hash,
         exclude_os=exclude, cache_hit=False,
+        fit_notes=tuple(str(n) for n in getattr(extractor, "fit_notes_", None) or ()),
     )
     if path is not None:
         space.cache_path = str(path)
