@@ -60,17 +60,19 @@ def _fsync(path: str | os.PathLike, directory: bool = False) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str | None = None):
+def atomic_path(path: str | os.PathLike, suffix: str | None = None, prefix: str | None = None):
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
 
     The finished temporary file is given the mode of :func:`open_mode` and flushed to disk
     before the rename, and the folder after it. On any exception the temporary file is
-    removed and ``path`` is left exactly as it was.
+    removed and ``path`` is left exactly as it was. ``prefix`` and ``suffix`` name the
+    temporary file (default ``.NAME.`` and ``.tmp``).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.", suffix=suffix if suffix is not None else ".tmp", dir=path.parent
+        prefix=prefix if prefix is not None else f".{path.name}.",
+        suffix=suffix if suffix is not None else ".tmp", dir=path.parent,
     )
     os.close(fd)
     tmp = Path(tmp)

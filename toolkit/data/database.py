@@ -69,7 +69,6 @@ import json
 import os
 import re
 import socket
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -81,7 +80,7 @@ from toolkit.data.alignment import Alignment
 from toolkit.data.landmarks import MOUTH_POINTS, N_MOUTH
 from toolkit.data.phones import DEFAULT_INVENTORY
 from toolkit.errors import DatabaseError
-from toolkit.files import open_mode
+from toolkit.files import atomic_path
 
 SCHEMA = "toolkit.mouthdb"
 SCHEMA_VERSION = 2
@@ -602,23 +601,6 @@ def remove_stale_temporaries(path) -> list:
     return gone
 
 
-def _fsync(path, directory: bool = False) -> None:
-    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
-    try:
-        fd = os.open(path, flags)
-    except OSError:
-        if directory:
-            return
-        raise
-    try:
-        os.fsync(fd)
-    except OSError:
-        if not directory:
-            raise
-    finally:
-        os.close(fd)
-
-
 @contextlib.contextmanager
 def _temporary_file(path: Path):
     """Yield a temporary path beside ``path`` (named for :func:`stale_temporaries`); on
@@ -626,22 +608,10 @@ def _temporary_file(path: Path):
     and renamed onto ``path``, and the folder is flushed. On an exception it is removed
     and ``path`` is left exactly as it was; a killed process leaves it for the next
     write's cleanup."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_host()}-{os.getpid()}.",
-                               suffix=".h5.tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp)
-    try:
+    with atomic_path(path, suffix=".h5.tmp",
+                     prefix=f".{path.name}.{_host()}-{os.getpid()}.") as tmp:
         yield tmp
-        os.chmod(tmp, open_mode(path))
-        _fsync(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
-    _fsync(path.parent, directory=True)
 
 
 class DatabaseWriter:
