@@ -66,8 +66,9 @@ def test_each_speaker_keeps_its_own_split_fits_and_results(pooled_run, small_cor
         assert strip(per[name]["combinations"]) == strip(alone["combinations"])
         assert per[name]["summary"]["means"]["pca/viterbi"]["height_rmse"] == \
             alone["summary"]["means"]["pca/viterbi"]["height_rmse"]
-        def best(summary):  # the timing metric's best is the machine's, not the data's
-            return {m: b for m, b in summary["best"].items() if m != "select_seconds"}
+        def best(summary):  # the timings' best is the machine's, not the data's
+            return {m: b for m, b in summary["best"].items()
+                    if "timing" not in alone["metrics"][m]["needs"]}
 
         assert best(pooled["speakers"][name]["summary"]) == best(alone["summary"])
     # the two built-in speakers differ (other seeds: other sequences and faces)
