@@ -77,6 +77,8 @@ def test_videos_show_the_ranked_sequences_of_the_best_combination(report):
 
 def test_a_video_is_the_tiles_of_the_stored_selections(report, small_corpus):
     res, paths = report
+    from toolkit.report.videos import short_titles
+
     db = small_corpus
     v = paths["videos"].videos[0]
     back = read_mp4(v.path)
@@ -84,9 +86,9 @@ def test_a_video_is_the_tiles_of_the_stored_selections(report, small_corpus):
     assert back["audio"] is None  # the small corpus keeps no sound
     o = db.sequence_id(v.sequence)
     tiles = [Tile("recording", db.sequence_indices(o)[:v.frames])]
-    for k in res["combinations"]:
+    for k, title in zip(res["combinations"], short_titles(res["combinations"])):
         idx = path_indices(db, res["combinations"][k]["sequences"][v.sequence]["selected"])
-        tiles.append(Tile(k, idx[:v.frames]))
+        tiles.append(Tile(title, idx[:v.frames]))
     want = np.stack(list(iter_tiles(db, tiles, size=256)))
     assert back["frames"].shape == want.shape
     some = [0, 17, 33, 49]
@@ -208,3 +210,18 @@ def test_the_train_report_shows_trained_and_default_beside_the_recording(tmp_pat
     page = paths["html"].read_text()
     assert page.count("<video ") == len(vids.videos) and "trained and the default" in page
     assert all(f"]({v.file})" in paths["md"].read_text() for v in vids.videos)
+
+
+def test_tile_titles_drop_what_every_combination_shares():
+    """A sweep's names differ only at their end; the tiles show that end, nothing is merged."""
+    from toolkit.report.videos import short_titles
+
+    sweep = ["lle/viterbi/alpha_c=0.1,continuation=free",
+             "lle/viterbi/alpha_c=0.1,continuation=literal", "lle/viterbi/alpha_c=1,continuation=free"]
+    assert short_titles(sweep) == ["0.1,free", "0.1,literal", "1,free"]
+    assert short_titles(["lle/viterbi", "pca/viterbi"]) == ["lle/viterbi", "pca/viterbi"]
+    assert short_titles(["lle/viterbi", "lle/greedy"]) == ["viterbi", "greedy"]
+    assert short_titles(["lle/viterbi"]) == ["lle/viterbi"]
+    # other keys, or titles that would become equal, are kept whole
+    assert short_titles(["a/k=1", "a/j=1"]) == ["k=1", "j=1"]
+    assert short_titles(["x/a", "x/a"]) == ["x/a", "x/a"]

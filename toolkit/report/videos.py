@@ -151,19 +151,47 @@ def _file_name(prefix: str, sequence: str) -> str:
     return f"{FOLDER}/{prefix}{re.sub(r'[^A-Za-z0-9._-]', '_', sequence)}{SUFFIX}"
 
 
-def _render(db, out_dir, file, sequence, tiles, limit, cfg):
-    """Write one video of ``tiles`` (title -> indices) for ``sequence``; returns a Video."""
+def short_titles(titles) -> list[str]:
+    """Tile titles without what all of them share, so the part that tells them apart fits
+    above a tile: leading ``/`` segments common to all are dropped, and where the last
+    segments are ``key=value`` lists with the same keys, only the values are kept
+    (``lle/viterbi/alpha_c=0.1,continuation=free`` among others like it: ``0.1,free``).
+    A single title, or titles that would become equal or empty, are kept whole."""
+    titles = [str(t) for t in titles]
+    if len(titles) < 2:
+        return titles
+    parts = [t.split("/") for t in titles]
+    k = 0
+    while all(len(p) > k + 1 for p in parts) and len({p[k] for p in parts}) == 1:
+        k += 1
+    parts = [p[k:] for p in parts]
+    lasts = [p[-1].split(",") for p in parts]
+    keys = [[kv.partition("=")[0] for kv in last] for last in lasts]
+    if all("=" in kv for last in lasts for kv in last) and all(ks == keys[0] for ks in keys):
+        parts = [p[:-1] + [",".join(kv.partition("=")[2] for kv in last)]
+                 for p, last in zip(parts, lasts)]
+    short = ["/".join(p) for p in parts]
+    if len(set(short)) < len(short) or not all(short):
+        return titles
+    return short
+
+
+def _render(db, out_dir, file, sequence, tiles, limit, cfg, titles=None):
+    """Write one video of ``tiles`` (name -> indices) for ``sequence``, each tile titled
+    ``titles[name]`` (default: :func:`short_titles` of the names); returns a Video."""
     o = db.sequence_id(sequence)
     n = min([limit] + [len(v) for v in tiles.values()])
     show = [Tile("recording", recorded_indices(db, o, n))]
-    show += [Tile(title, idx[:n]) for title, idx in tiles.items()]
+    titles = titles or dict(zip(tiles, short_titles(tiles)))
+    show += [Tile(titles[name], idx[:n]) for name, idx in tiles.items()]
     samples, rate = sequence_audio(db, o)
     path = Path(out_dir) / file
     path.parent.mkdir(parents=True, exist_ok=True)
     info = write_tiles(path, db, show, audio=samples, sample_rate=rate, size=cfg["tile_size"])
     return Video(sequence=sequence, rank="", value=None, file=file, path=path,
                  bytes=info["bytes"], frames=info["frames"], fps=info["fps"],
-                 width=info["width"], height=info["height"], tiles=[t.title for t in show],
+                 width=info["width"], height=info["height"],
+                 tiles=["recording"] + [str(t) for t in tiles],
                  audio=samples is not None)
 
 
@@ -210,13 +238,15 @@ def compare_videos(res, db, out_dir, *, log=None) -> Videos:
                       "older toolkit; rerun `toolkit compare`).")
     limit = max(1, int(round(cfg["video_seconds"] * db.fps)))
     out = Videos()
+    short = short_titles(combos)
     for label, seq, value in picks:
         tiles = {}
         for k in combos:
             m = res["combinations"][k]["sequences"].get(seq) or {}
             if "selected" in m:
                 tiles[k] = path_indices(db, m["selected"], f"results ({k}, {seq})")
-        v = _render(db, out_dir, _file_name("", seq), seq, tiles, limit, cfg)
+        v = _render(db, out_dir, _file_name("", seq), seq, tiles, limit, cfg,
+                    titles=dict(zip(combos, short)))
         v.rank, v.value = label, value
         text = _sentence(db, seq)
         v.caption = (f"Test sequence {seq}{f' ({text!r})' if text else ''}: the {label} by "
@@ -236,6 +266,9 @@ def compare_videos(res, db, out_dir, *, log=None) -> Videos:
                 + " side by side on the database's background face, "
                 f"{_sound(out.videos)}; under each tile, the phone and source "
                 "sequence:frame of the sample it shows.")
+    if short != [str(k) for k in combos]:
+        out.note += (" The tiles after the recording are titled by what tells them apart: "
+                     + "; ".join(f"{a} = {k}" for a, k in zip(short, combos)) + ".")
     return out
 
 
