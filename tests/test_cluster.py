@@ -78,7 +78,10 @@ def test_compare_on_a_local_cluster_equals_the_local_run(client, small_corpus_pa
     assert res["split"] == local_results["split"]
     assert scores(res) == scores(local_results)
     assert means(res) == means(local_results)
-    assert res["summary"]["best"] == local_results["summary"]["best"]
+    def best(r):  # the timings' best is the machine's, not the data's
+        return {m: b for m, b in r["summary"]["best"].items() if m not in TIMINGS}
+
+    assert best(res) == best(local_results)
     assert all(c["status"] == "ok" for c in res["combinations"].values())
     # the shared light database and feature matrix were scattered once and released
     ex.close()
