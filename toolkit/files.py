@@ -100,6 +100,17 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def _read_bytes(path, what: str, error: type[ToolkitError], hint: str) -> bytes:
+    """The bytes of ``path``, or ``PATH: no such WHAT[; HINT]`` / ``PATH: cannot read the
+    WHAT: REASON`` as ``error``."""
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}" + (f"; {hint}" if hint else "")) from None
+    except OSError as e:
+        raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+
+
 def read_text(path: str | os.PathLike, what: str, error: type[ToolkitError] = ToolkitError,
               hint: str = "") -> str:
     """The UTF-8 text of a file a user wrote, or one line saying why it cannot be read.
@@ -120,12 +131,7 @@ def read_text(path: str | os.PathLike, what: str, error: type[ToolkitError] = To
         ``PATH: no such WHAT``, ``PATH: cannot read the WHAT: REASON`` or ``PATH: the WHAT
         is not UTF-8 text (byte 0x.. at offset N); save it as UTF-8``.
     """
-    try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise error(f"{path}: no such {what}" + (f"; {hint}" if hint else "")) from None
-    except OSError as e:
-        raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+    data = _read_bytes(path, what, error, hint)
     bom = 3 if data.startswith(b"\xef\xbb\xbf") else 0  # some editors start UTF-8 with one
     try:
         return data[bom:].decode("utf-8")
@@ -159,12 +165,7 @@ def read_json_document(path: str | os.PathLike, what: str, schema: str, version:
         One line naming the file: missing, unreadable, not UTF-8 (see :func:`read_text`),
         not JSON, another schema, or another version.
     """
-    try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise error(f"{path}: no such {what}" + (f"; {hint}" if hint else "")) from None
-    except OSError as e:
-        raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+    data = _read_bytes(path, what, error, hint)
     try:
         doc = json.loads(data.decode("utf-8"))  # parsed, never run
     except UnicodeDecodeError as e:
