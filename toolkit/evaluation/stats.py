@@ -18,6 +18,20 @@ import warnings
 import numpy as np
 
 
+def _trivial_interval(x):
+    """``(mean, low, high, n)`` where no resampling is needed: no values (all NaN), one
+    value (NaN interval) or constant values (the degenerate interval); else None."""
+    n = len(x)
+    if n == 0:
+        return float("nan"), float("nan"), float("nan"), 0
+    mean = float(x.mean())
+    if n < 2:
+        return mean, float("nan"), float("nan"), n
+    if np.all(x == x[0]):
+        return mean, mean, mean, n
+    return None
+
+
 def bootstrap_ci(values, n_resamples: int = 2000, level: float = 0.95, seed: int = 0):
     """Mean and BCa bootstrap confidence interval of the mean (NaNs dropped).
 
@@ -43,13 +57,10 @@ def bootstrap_ci(values, n_resamples: int = 2000, level: float = 0.95, seed: int
     x = np.asarray(values, float).reshape(-1)
     x = x[np.isfinite(x)]
     n = len(x)
-    if n == 0:
-        return float("nan"), float("nan"), float("nan"), 0
+    trivial = _trivial_interval(x)
+    if trivial is not None:
+        return trivial
     mean = float(x.mean())
-    if n < 2:
-        return mean, float("nan"), float("nan"), n
-    if np.all(x == x[0]):
-        return mean, mean, mean, n
     from scipy.stats import bootstrap
 
     with warnings.catch_warnings():
@@ -180,13 +191,10 @@ def blocked_bootstrap_ci(values, blocks, n_resamples: int = 2000, level: float =
     ok = np.isfinite(x)
     x, blk = x[ok], blk[ok]
     n = len(x)
-    if n == 0:
-        return float("nan"), float("nan"), float("nan"), 0
+    trivial = _trivial_interval(x)
+    if trivial is not None:
+        return trivial
     mean = float(x.mean())
-    if n < 2:
-        return mean, float("nan"), float("nan"), n
-    if np.all(x == x[0]):
-        return mean, mean, mean, n
     rng = np.random.default_rng(seed)
     sums = np.zeros(int(n_resamples))
     for name in dict.fromkeys(blk.tolist()):
