@@ -253,11 +253,16 @@ def test_train_evaluations_are_parsed_and_a_planted_pickle_line_runs_nothing(tmp
         json.dumps(good).encode(), _evil(marker), json.dumps([1, 2]).encode(),
         json.dumps(dict(good, key="k2", per_sequence={"s": {"lip": "x"}})).encode(),
         json.dumps(other).encode(), b'{"ident": "abc", "key": "k3", "per_seq',  # cut short
+        # a selected path's digest is kept; anything else in its place is not a record
+        json.dumps(dict(good, key="k4", per_sequence={"s": dict(scores, path="0123456789abcdef")})
+                   ).encode(),
+        json.dumps(dict(good, key="k5", per_sequence={"s": dict(scores, path="../../x")})).encode(),
     ]))
-    with pytest.warns(RuntimeWarning, match=r"ignored 3 line\(s\) that are not train "
+    with pytest.warns(RuntimeWarning, match=r"ignored 4 line\(s\) that are not train "
                                             "evaluation records"):
         done, tags = read_evaluations(store, "abc")
-    assert done == {"k1": {"seq001": scores}} and tags == {"k1": "grid"}
+    assert done == {"k1": {"seq001": scores}, "k4": {"s": dict(scores, path="0123456789abcdef")}}
+    assert tags == {"k1": "grid", "k4": "grid"}
     assert not marker.exists()
     assert read_evaluations(tmp_path / "none.jsonl", "abc") == ({}, {})
 

@@ -17,9 +17,12 @@ from toolkit.evaluation.train import (
     PRIMARY,
     RATIO_FLOOR,
     SECONDARY,
+    Evaluator,
+    bisection_levels,
     compare_trained_with_default,
     operating_point,
     pareto_front,
+    path_digest,
     run_train,
     smoothness,
     trained_toml,
@@ -75,6 +78,58 @@ def test_primary_endpoint_is_tested_alone_and_the_others_are_holm_adjusted():
     assert comp[PRIMARY]["significant"] and comp["ssim"]["significant"]
     for c in comp.values():
         assert c["significant"] == (c["p_holm"] < 0.05)
+
+
+def test_bisection_levels_take_every_index_once_each_between_two_taken_before():
+    for n in range(12):
+        levels = bisection_levels(n)
+        assert sorted(i for lv in levels for i in lv) == list(range(n))
+        if n >= 2:
+            assert levels[0] == [0, n - 1]
+        seen = set(levels[0])
+        for lv in levels[1:]:
+            for i in lv:
+                assert min(seen) < i < max(seen) and i not in seen
+            seen |= set(lv)
+
+
+@pytest.mark.parametrize("selector", ["viterbi", "greedy"])
+def test_the_envelope_rule_gives_the_path_a_selection_would(small_corpus_path, selector):
+    from toolkit.data.database import load_database
+    from toolkit.evaluation.protocol import light_database, select_one, split_sequences
+    from toolkit.features import fit_feature_space
+    from toolkit.selection.costs import CostParams
+
+    db = load_database(small_corpus_path)
+    test_os = split_sequences(db, 0.25, 0)
+    space = fit_feature_space(db, "pca", {"n_components": 6}, exclude_os=tuple(test_os))
+    targets = [o for o in range(db.n_sequences) if o not in test_os][:4]
+    ev = Evaluator(db, space, targets, test_os, selector, {}, "geometry")
+    grid = [CostParams(alpha_c=float(r)) for r in np.logspace(-2, 2, 13)]
+    ev.many(grid)
+    assert ev.selected + ev.inferred == 13 * len(targets)
+    if selector == "greedy":  # not exact: the rule does not hold, nothing is inferred
+        assert ev.inferred == 0
+        return
+    assert ev.inferred > 0  # paths repeat between neighbouring ratios on this corpus
+    # every evaluation, inferred or selected, has the path a selection there gives
+    light = light_database(db)
+    for p in grid:
+        for o in targets:
+            out = select_one(light, space.features, o, test_os + [o], selector, {}, p, False)
+            assert ev.done[ev.key(p)][db.sequence_names[o]]["path"] == path_digest(
+                out["indices"])
+    # and a refinement between two ratios that selected one path runs no selection
+    n = ev.selected
+    for o in targets:
+        name = db.sequence_names[o]
+        for a, b in zip(grid, grid[1:]):
+            if ev.done[ev.key(a)][name]["path"] == ev.done[ev.key(b)][name]["path"]:
+                mid = CostParams(alpha_c=float(np.sqrt(a.alpha_c * b.alpha_c)))
+                ev(mid, "refine", [o])
+                assert ev.selected == n
+                assert ev.done[ev.key(mid)][name] == ev.done[ev.key(a)][name]
+                break
 
 
 def tiny_cfg(db_path, **train):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import json
 import platform
+import re
 import sys
 from pathlib import Path
 
@@ -233,10 +234,13 @@ def _evaluation_record(rec) -> bool:
     if not isinstance(per, dict):
         return False
     for name, scores in per.items():
-        if not isinstance(scores, dict) or set(scores) != set(EVALUATION_SCORES):
+        if not isinstance(scores, dict) or set(scores) - {"path"} != set(EVALUATION_SCORES):
             return False
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                   for v in scores.values()):
+        if not all(isinstance(scores[k], (int, float)) and not isinstance(scores[k], bool)
+                   for k in EVALUATION_SCORES):
+            return False
+        if "path" in scores and not (isinstance(scores["path"], str)
+                                     and re.fullmatch(r"[0-9a-f]{16}", scores["path"])):
             return False
     return True
 
@@ -246,7 +250,7 @@ def read_evaluations(path, ident: str) -> tuple[dict, dict]:
 
     Every line is parsed as JSON and checked to be an evaluation record (``ident``,
     ``key``, ``tag``, ``per_sequence``: sequence name -> the :data:`EVALUATION_SCORES`
-    numbers); nothing in the file is run. A line that does not parse (one cut by an
+    numbers, and optionally ``path``, the selected path's digest); nothing in the file is run. A line that does not parse (one cut by an
     interruption) is skipped; a line that is not UTF-8 or not such a record is skipped with
     a warning.
 

@@ -37,6 +37,14 @@ Protocol
 * Held-out comparison of trained and default parameters on the test sequences: one primary
   endpoint, the lip-sync error, tested at ``metrics.alpha`` (paired Wilcoxon); the other
   metrics are secondary and Holm-adjusted together.
+* The envelope rule (exact selectors only): with every other parameter fixed, the best
+  path's objective ``T_p + r C_p`` is a minimum of lines in ``r``, so a path that is the
+  best at two ratios is the best at every ratio between them. A sequence whose selected
+  paths at the nearest evaluated ratios below and above ``r`` are the same path is given
+  that path's scores at ``r`` without a selection (:meth:`Evaluator.envelope`); the grid is
+  evaluated by bisection (its ends, then the middles) so that the rule finds such pairs.
+  Only an exact tie between two paths (equal target and concatenation costs) could make a
+  selection at ``r`` return another path of the same cost.
 * Every evaluation (a parameter set on some sequences) is appended to ``evaluations.jsonl``
   in the output folder as soon as it is done, per sequence; an interrupted training run
   resumes from it, and the folds reuse whatever the full rule already evaluated.
@@ -89,6 +97,13 @@ SEARCH_SPACE = {
 PRIMARY = "lip"
 SECONDARY = ("smooth", "pixel_rmse", "ssim", "height_rmse", "width_rmse", "height_corr",
              "articulation_rmse", "jumps_per_s", "mean_run")
+
+#: The metrics an evaluation of the training needs, per ``train.objective``: its lip-sync
+#: error, the smoothness and the run statistics (the held-out comparison scores them all).
+EVALUATION_METRICS = {
+    "geometry": ("height_rmse", "width_rmse", "change_p95_ratio", "jumps_per_s", "mean_run"),
+    "pixel": ("pixel_rmse", "change_p95_ratio", "jumps_per_s", "mean_run"),
+}
 
 #: Change ratios below this count as this (a frozen synthesis has ratio 0: |log| stays finite).
 RATIO_FLOOR = 1e-3
@@ -158,10 +173,25 @@ class Evaluator:
         self.jobs = jobs
         self.store = Path(store) if store else None
         self.names = {o: db.sequence_names[o] for o in self.targets_os}
+        from toolkit.registry import get_selector
+
+        #: the envelope rule holds for selectors that find the minimum (``exact``)
+        self.exact = bool(getattr(get_selector(selector_name), "exact", False))
+        #: sequence evaluations given by the envelope rule, and those selected
+        self.inferred = 0
+        self.selected = 0
+        self._family: dict[str, tuple[str, float]] = {}
         #: parameter key -> sequence name -> scores
         self.done: dict[str, dict[str, dict]] = {}
         self.tags: dict[str, str] = {}
         self._light = None
+        # only what the objectives read: scoring every metric cost as much as the selection
+        try:
+            self._metrics = select_metrics(EVALUATION_METRICS.get(objective, ()),
+                                           provided_inputs(db))
+        except ConfigError as e:
+            raise ConfigError(f"train.objective = {objective!r}: {e}; or train with "
+                              "train.objective = \"pixel\"") from None
         # the code and the feature values too: an edited plugin or toolkit, or a refitted
         # space, never serves the old evaluations
         code = code_fingerprint(selector_name, select_metrics((), provided_inputs(db)))
@@ -200,24 +230,82 @@ class Evaluator:
 
     def many(self, params_list, tag: str = "", sequences=None, progress=None,
              desc: str | None = None) -> list[dict]:
-        """``[self(p, tag, sequences) for p in params_list]``, with every selection they
-        need run in one parallel map (the points of a grid are independent)."""
+        """``[self(p, tag, sequences) for p in params_list]``, with the selections they need
+        run in parallel maps: one, or, for an exact selector and parameter sets that differ
+        only in ``alpha_c``, one per level of a bisection over ``alpha_c`` (the ends, then
+        the middles, ...), so that :meth:`envelope` can fill in what lies between two
+        evaluations of the same path."""
+        params_list = list(params_list)
         seqs = self.targets_os if sequences is None else [int(o) for o in sequences]
-        self._fill(list(params_list), tag, seqs, progress, desc)
+        fams = {self.family(p)[0] for p in params_list}
+        if self.exact and len(fams) == 1 and len(params_list) > 2:
+            order = sorted(range(len(params_list)), key=lambda i: params_list[i].alpha_c)
+            for level in bisection_levels(len(order)):
+                self._fill([params_list[order[i]] for i in level], tag, seqs, progress, desc)
+        else:
+            self._fill(params_list, tag, seqs, progress, desc)
         return [self(p, tag, seqs) for p in params_list]
+
+    def family(self, params) -> tuple[str, float]:
+        """``(everything but alpha_c, alpha_c)`` of a parameter set (or its key)."""
+        k = params if isinstance(params, str) else self.key(params)
+        got = self._family.get(k)
+        if got is None:
+            d = json.loads(k)
+            r = float(d.pop("alpha_c"))
+            got = self._family[k] = (json.dumps(d, sort_keys=True), r)
+        return got
+
+    def envelope(self, params, name: str) -> dict | None:
+        """Scores of sequence ``name`` under ``params`` by the envelope rule, or None.
+
+        The nearest evaluated ``alpha_c`` below and above (every other parameter equal)
+        selected the same path (their ``path`` digests agree): ``T_p + alpha_c C_p`` is
+        linear in ``alpha_c`` for every path ``p``, and a line that is lowest at both ends
+        of an interval is lowest on all of it, so that path is the best here too, with the
+        same scores. Only for exact selectors.
+        """
+        if not self.exact:
+            return None
+        fam, r = self.family(params)
+        lo = hi = None
+        for k, per in self.done.items():
+            rec = per.get(name)
+            if rec is None or "path" not in rec:
+                continue
+            f2, r2 = self.family(k)
+            if f2 != fam:
+                continue
+            if r2 < r and (lo is None or r2 > lo[0]):
+                lo = (r2, rec)
+            elif r2 > r and (hi is None or r2 < hi[0]):
+                hi = (r2, rec)
+        if lo is None or hi is None or lo[1]["path"] != hi[1]["path"]:
+            return None
+        return dict(lo[1])
 
     def _fill(self, params_list, tag, seqs, progress=None, desc=None) -> None:
         """Synthesise and score what ``done`` lacks of ``params_list`` x ``seqs``."""
         work, seen = [], set()
+        fresh: dict[str, dict] = {}
         for params in params_list:
             k = self.key(params)
             have = self.done.setdefault(k, {})
             self.tags.setdefault(k, tag)
             for o in seqs:
-                if self.names[o] not in have and (k, o) not in seen:
-                    seen.add((k, o))
-                    work.append((params, k, o))
+                name = self.names[o]
+                if name in have or (k, o) in seen:
+                    continue
+                got = self.envelope(params, name)
+                if got is not None:
+                    have[name] = got
+                    fresh.setdefault(k, {})[name] = got
+                    self.inferred += 1
+                    continue
+                seen.add((k, o))
+                work.append((params, k, o))
         if not work:
+            self._store(params_list, tag, fresh)
             return
         if self._light is None:
             # sent to the workers once (a cluster keeps them for every evaluation)
@@ -229,14 +317,19 @@ class Evaluator:
                           self.selector_params, params, False) for params, _, o in work],
             failed=lambda e: {"ok": False, "error": e}, desc=desc, unit="seq",
             progress=progress if desc else False)
-        fresh: dict[str, dict] = {}
         for (params, k, o), out in zip(work, outs):
             if not out["ok"]:
                 raise RuntimeError(f"selection failed on {self.names[o]}: {out['error']}")
-            m = score_path(self.db, self.space.features, o, out["indices"], out["seconds"])
+            m = score_path(self.db, self.space.features, o, out["indices"], out["seconds"],
+                           self._metrics)
             fresh.setdefault(k, {})[self.names[o]] = {
                 "lip": lip_sync_error(m, self.objective), "smooth": smoothness(m),
-                "jumps_per_s": m["jumps_per_s"], "mean_run": m["mean_run"]}
+                "jumps_per_s": m["jumps_per_s"], "mean_run": m["mean_run"],
+                "path": path_digest(out["indices"])}
+        self.selected += len(work)
+        self._store(params_list, tag, fresh)
+
+    def _store(self, params_list, tag, fresh) -> None:
         for params in params_list:
             k = self.key(params)
             if k in fresh:
@@ -251,6 +344,30 @@ class Evaluator:
             # a line cut by an interruption is ended first, so this record stays readable
             cut = f.tell() > 0 and self.store.read_bytes()[-1:] != b"\n"
             f.write((("\n" if cut else "") + json.dumps(rec) + "\n").encode("utf-8"))
+
+
+def path_digest(indices) -> str:
+    """16 hex digits of SHA-256 of a selected path's sample indices (int64)."""
+    return hashlib.sha256(np.ascontiguousarray(indices, dtype=np.int64).tobytes()).hexdigest()[:16]
+
+
+def bisection_levels(n: int) -> list[list[int]]:
+    """Indices ``0 .. n-1`` in bisection order, level by level: the two ends, then the
+    middle, then the middles of both halves, ... (every index once)."""
+    if n <= 2:
+        return [list(range(n))]
+    levels, spans = [[0, n - 1]], [(0, n - 1)]
+    while spans:
+        mids, nxt = [], []
+        for lo, hi in spans:
+            if hi - lo > 1:
+                m = (lo + hi) // 2
+                mids.append(m)
+                nxt += [(lo, m), (m, hi)]
+        if mids:
+            levels.append(mids)
+        spans = nxt
+    return levels
 
 
 def grid_ratios(tc: dict) -> np.ndarray:
@@ -474,6 +591,10 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
     # 2. cross-validated estimate of the procedure: the same rule inside every fold
     cv, cv_summary = cross_validate(ev, targets, fold_of, base, tc, seed, progress)
 
+    if ev.inferred:
+        log(f"  {ev.selected} training selections run; {ev.inferred} sequence evaluations "
+            "given by the envelope rule (the same path at the ratios either side)")
+
     # 3. held-out test sequences: trained against default parameters
     light = executor.share(light_database(db))
     feats = executor.share(space.features)
@@ -522,6 +643,7 @@ def run_train(cfg: dict, feature_name: str, selector_name: str, out_dir, *, db=N
                          "lip_per_sequence": {s: v["lip"] for s, v in e["per_sequence"].items()}}
                         for e in evaluated],
         "pareto_front": front,
+        "selections": {"run": ev.selected, "by_envelope": ev.inferred},
         "cv": cv,
         "cv_summary": cv_summary,
         "test": {"per_sequence": test, "comparison": comparison, "primary": PRIMARY},
