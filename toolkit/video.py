@@ -414,7 +414,8 @@ class FragmentedMP4Writer:
     fragment per keyframe interval (``movflags`` :data:`FRAGMENT_FLAGS`), flushed to disk as
     it is complete, so a player (or :func:`read_mp4` on a copy) can show everything written
     so far while the rest is still coming. The encoder runs without lookahead
-    (``tune=zerolatency``): a frame is in the file one keyframe interval after it is given.
+    (``tune=zerolatency``, preset ``ultrafast``; AAC with the fast coder): a frame is in the
+    file one keyframe interval after it is given.
 
     Unlike every other writer this one is *not* atomic: a live file must be visible while
     it grows. It is written in place; if writing fails the partial file is removed.
@@ -478,7 +479,8 @@ class FragmentedMP4Writer:
         vs.height, vs.width = h, w
         opts = _h264_options(self.codec, self._crf)
         if self.codec == "libx264":
-            opts.update({"tune": "zerolatency", "g": str(self._gop),
+            # live: the fastest preset (half veryfast's time per frame, a larger file)
+            opts.update({"preset": "ultrafast", "tune": "zerolatency", "g": str(self._gop),
                          "keyint_min": str(self._gop), "sc_threshold": "0"})
         else:
             vs.codec_context.gop_size = self._gop
@@ -488,6 +490,9 @@ class FragmentedMP4Writer:
         if self.sample_rate:
             a = self._container.add_stream("aac", rate=AUDIO_RATE)
             a.layout = "mono"
+            # the fast coder: FFmpeg's default (two-loop search) took 2 ms per 1024 samples,
+            # as long as the video of the same time
+            a.options = {"aac_coder": "fast"}
             self._as = a
             self._resampler = av.AudioResampler(format="fltp", layout="mono",
                                                 rate=AUDIO_RATE, frame_size=1024)
