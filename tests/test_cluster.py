@@ -88,6 +88,26 @@ def test_compare_on_a_local_cluster_equals_the_local_run(client, small_corpus_pa
     assert not ex._shared
 
 
+@pytest.mark.slow
+def test_independent_feature_fits_run_on_the_workers(client, small_corpus_path, monkeypatch):
+    from toolkit.evaluation import variants
+
+    two = {"features": {"names": ["pca", "pca4"],
+                        "variants": {"pca4": {"plugin": "pca", "n_components": 4}}},
+           "selectors": {"names": ["viterbi"]}}
+    local = run_compare(small_cfg(small_corpus_path, **two), jobs=1, **QUIET)
+
+    def no_local_fits(*a, **k):
+        raise AssertionError("the fits ran in the client, not on the cluster")
+
+    monkeypatch.setattr(variants, "Parallel", no_local_fits)
+    ex = Executor(client=client)
+    res = run_compare(small_cfg(small_corpus_path, **two), executor=ex, **QUIET)
+    assert res["features"]["pca4"]["dim"] == local["features"]["pca4"]["dim"]
+    assert scores(res) == scores(local)
+    ex.close()
+
+
 class KillOnce(distributed.WorkerPlugin):
     """Kills its worker process (SIGKILL) as it starts a selection, once over the whole
     cluster: the first worker to create the marker file."""

@@ -92,7 +92,7 @@ def run_compare(cfg: dict, *, db=None, jobs: int | None = None, allow_own: bool 
     plan = _plan(cfg)
     if db is None:
         db = open_database(cfg)
-    job = _prepare(cfg, plan, db, log, progress, jobs=jobs)
+    job = _prepare(cfg, plan, db, log, progress, jobs=jobs, executor=executor)
     outputs = _select(executor, [job], allow_own, progress)[0]
     results = _finish(cfg, job, outputs, allow_own)
     results["wall_seconds"] = time.perf_counter() - t_start
@@ -142,7 +142,8 @@ def run_compare_speakers(cfg: dict, dbs=None, *, jobs: int | None = None,
     names = [n for n, _ in dbs]
     if len(set(names)) != len(names):
         raise ConfigError(f"speaker names must differ, got {names}")
-    jobs_ = [_prepare(cfg, plan, db, log, progress, speaker=n, jobs=jobs) for n, db in dbs]
+    jobs_ = [_prepare(cfg, plan, db, log, progress, speaker=n, jobs=jobs, executor=executor)
+             for n, db in dbs]
     outputs = _select(executor, jobs_, allow_own, progress)
     per_speaker = {}
     for (name, _), job, outs in zip(dbs, jobs_, outputs):
@@ -250,7 +251,7 @@ def _plan(cfg) -> dict:
             "params": load_params(cfg["costs"])}
 
 
-def _prepare(cfg, plan, db, log, progress, speaker=None, jobs=None) -> dict:
+def _prepare(cfg, plan, db, log, progress, speaker=None, jobs=None, executor=None) -> dict:
     """One database's split, metrics, feature spaces (fitted on its training sequences,
     once per plugin and parameters, in parallel over the variants) and selection tasks."""
     where = f"database {db.path or '(in memory)'}"
@@ -263,7 +264,7 @@ def _prepare(cfg, plan, db, log, progress, speaker=None, jobs=None) -> dict:
         f"{len(test_os)} held out for testing; {len(p.combinations)} combinations")
     jobs = cfg["run"]["jobs"] if jobs is None else jobs
     spaces, feature_info = fit_spaces(db, p.features, test_os, jobs=jobs, progress=progress,
-                                      log=log)
+                                      log=log, executor=executor)
     # a combination of the same feature space, selector and cost setting as another (two
     # names for one variant) is selected once
     tasks, task_of = [], {}

@@ -391,8 +391,9 @@ def _fit_one(db, plugin, params, exclude_os, progress):
 
 
 def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
-               log=print) -> tuple[dict, dict]:
-    """Fit every feature-space variant once per identity, in parallel (joblib).
+               log=print, executor=None) -> tuple[dict, dict]:
+    """Fit every feature-space variant once per identity, in parallel (joblib, or the
+    workers of a Dask cluster).
 
     Variants of the same plugin and full parameters share one fit (and the on-disk cache,
     keyed by plugin and parameters, serves later runs). A variant whose fit raises is
@@ -408,6 +409,9 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
         joblib workers over the distinct fits (1: in this process).
     progress : bool or None
         A progress bar over the variants (None: only on a terminal).
+    executor : toolkit.evaluation.executor.Executor, optional
+        A distributed one runs two or more distinct fits on its workers (the database,
+        images included, sent once); each worker uses its own feature cache.
 
     Returns
     -------
@@ -428,8 +432,16 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
     inner = progress if len(todo) == 1 else False
     work = (delayed(_fit_one)(db, features[n].plugin, features[n].params, exclude, inner)
             for _, n in todo)
-    n_jobs = 1 if len(todo) <= 1 else jobs
-    it = Parallel(n_jobs=n_jobs, return_as="generator")(work)
+    if executor is not None and executor.distributed and len(todo) > 1:
+        shared = executor.share(db)
+        outs = executor.map(_fit_one, [(shared, features[n].plugin, features[n].params,
+                                        exclude, False) for _, n in todo],
+                            failed=lambda e: {"ok": False, "error": e},
+                            desc="feature spaces", unit="space", progress=progress)
+        it, progress = iter(outs), False  # the executor's bar followed the fits
+    else:
+        n_jobs = 1 if len(todo) <= 1 else jobs
+        it = Parallel(n_jobs=n_jobs, return_as="generator")(work)
     done = {}
     for (ident, name), out in zip(todo, bar(it, total=len(todo), desc="feature spaces",
                                             unit="space",

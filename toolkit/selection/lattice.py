@@ -207,14 +207,7 @@ class Lattice:
         """
         self._check_step(i)
         A = self.candidates(i - 1)
-        acc = np.asarray(acc, dtype=np.float64)
-        prev_pos = None if prev is None else np.asarray(prev, dtype=np.int64)
-        n_prev = len(A) if prev_pos is None else len(prev_pos)
-        if acc.shape != (n_prev,):
-            raise ValueError(f"acc must have shape ({n_prev},), got {acc.shape}")
-        if not np.isfinite(acc).all():
-            raise ValueError("acc must be finite")
-        rows = A if prev_pos is None else A[prev_pos]
+        acc, prev_pos, rows = minplus.step_arguments(A, acc, prev)
         wp = self.params.alpha_c * self.params.w_jump
         return minplus.best_transitions(self._vectors, rows, self.candidates(i), acc, wp,
                                         self._neighbours.step(i), len(A), prev_pos)

@@ -93,6 +93,20 @@ def distances(vectors: PairVectors, rows, cols) -> np.ndarray:
     return f
 
 
+def step_arguments(A, acc, prev):
+    """The checked arguments of a ``best_transitions(i, acc, prev)`` query over the previous
+    step's candidates ``A``: ``(acc as float64, prev positions or None, the predecessors'
+    sample indices)``."""
+    acc = np.asarray(acc, dtype=np.float64)
+    prev_pos = None if prev is None else np.asarray(prev, dtype=np.int64)
+    n_prev = len(A) if prev_pos is None else len(prev_pos)
+    if acc.shape != (n_prev,):
+        raise ValueError(f"acc must have shape ({n_prev},), got {acc.shape}")
+    if not np.isfinite(acc).all():
+        raise ValueError("acc must be finite")
+    return acc, prev_pos, (A if prev_pos is None else A[prev_pos])
+
+
 def best_transitions(vectors: PairVectors, rows, cols, acc, wp: float, nb, n_prev: int,
                      prev=None):
     """``best[j] = min_k acc[k] + alpha_c CC(rows[k], cols[j])``, and the minimising ``k``.

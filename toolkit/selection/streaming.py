@@ -428,13 +428,7 @@ class StreamLattice:
         self._check(i)
         self._check(i - 1)
         A, B = self.candidates(i - 1), self.candidates(i)
-        acc = np.asarray(acc, dtype=np.float64)
-        prev_pos = None if prev is None else np.asarray(prev, dtype=np.int64)
-        n_prev = len(A) if prev_pos is None else len(prev_pos)
-        if acc.shape != (n_prev,):
-            raise ValueError(f"acc must have shape ({n_prev},), got {acc.shape}")
-        if not np.isfinite(acc).all():
-            raise ValueError("acc must be finite")
+        acc, prev_pos, rows = minplus.step_arguments(A, acc, prev)
         key = (self._sets[i - 1], self._sets[i])
         n_ph = len(self.base.by_phone)
         # tables of two phones' candidate sets are shared by every stream of the database;
@@ -447,7 +441,6 @@ class StreamLattice:
                 cache.popitem(last=False)
         else:
             cache.move_to_end(key)
-        rows = A if prev_pos is None else A[prev_pos]
         wp = self.params.alpha_c * self.params.w_jump
         return minplus.best_transitions(self.base.vectors, rows, B, acc, wp, nb, len(A),
                                         prev_pos)
