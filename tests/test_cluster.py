@@ -90,7 +90,7 @@ def test_compare_on_a_local_cluster_equals_the_local_run(client, small_corpus_pa
 
 @pytest.mark.slow
 def test_independent_feature_fits_run_on_the_workers(client, small_corpus_path, monkeypatch):
-    from toolkit.evaluation import variants
+    import joblib
 
     two = {"features": {"names": ["pca", "pca4"],
                         "variants": {"pca4": {"plugin": "pca", "n_components": 4}}},
@@ -100,7 +100,7 @@ def test_independent_feature_fits_run_on_the_workers(client, small_corpus_path, 
     def no_local_fits(*a, **k):
         raise AssertionError("the fits ran in the client, not on the cluster")
 
-    monkeypatch.setattr(variants, "Parallel", no_local_fits)
+    monkeypatch.setattr(joblib, "Parallel", no_local_fits)  # fit_spaces' local path
     ex = Executor(client=client)
     res = run_compare(small_cfg(small_corpus_path, **two), executor=ex, **QUIET)
     assert res["features"]["pca4"]["dim"] == local["features"]["pca4"]["dim"]
