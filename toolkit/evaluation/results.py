@@ -250,9 +250,9 @@ def read_evaluations(path, ident: str) -> tuple[dict, dict]:
 
     Every line is parsed as JSON and checked to be an evaluation record (``ident``,
     ``key``, ``tag``, ``per_sequence``: sequence name -> the :data:`EVALUATION_SCORES`
-    numbers, and optionally ``path``, the selected path's digest); nothing in the file is run. A line that does not parse (one cut by an
-    interruption) is skipped; a line that is not UTF-8 or not such a record is skipped with
-    a warning.
+    numbers, and optionally ``path``, 16 hex digits of the selected path's digest); nothing
+    in the file is run. A line that does not parse (one cut by an interruption) is skipped;
+    a line that is not UTF-8 or not such a record is skipped with a warning.
 
     Returns
     -------
