@@ -328,20 +328,22 @@ def summary_rows(res, metrics=None):
     header = ["combination"] + metrics
     rows = []
     for k in combos:
-        row = [k]
-        for m in metrics:
-            v = means[k].get(m)
-            if v is None:
-                row.append("n/a")
-                continue
-            cell = fmt(v["mean"])
-            if res["summary"]["best"].get(m) == k:
-                cell += " *"
-            elif _not_worse_than_best(res, m, k):
-                cell += " ~"
-            row.append(cell)
-        rows.append(row)
+        rows.append([k] + [_mean_cell(res, means[k], m, k) for m in metrics])
     return header, rows
+
+
+def _mean_cell(res, means: dict, metric: str, key: str) -> str:
+    """A table cell: the mean of ``metric`` for combination ``key`` (``n/a`` where it has
+    none), ``*`` on the best and ``~`` where not significantly different from it."""
+    v = means.get(metric)
+    if v is None:
+        return "n/a"
+    cell = fmt(v["mean"])
+    if res["summary"]["best"].get(metric) == key:
+        return cell + " *"
+    if _not_worse_than_best(res, metric, key):
+        return cell + " ~"
+    return cell
 
 
 def terminal_metrics(res) -> list:
@@ -504,19 +506,7 @@ def speaker_rows(res, metrics):
             means = summ["means"].get(k) or {}
             if not means:
                 continue
-            row = [name, k]
-            for m in metrics:
-                v = means.get(m)
-                if v is None:
-                    row.append("n/a")
-                    continue
-                cell = fmt(v["mean"])
-                if summ["best"].get(m) == k:
-                    cell += " *"
-                elif _not_worse_than_best(one, m, k):
-                    cell += " ~"
-                row.append(cell)
-            rows.append(row)
+            rows.append([name, k] + [_mean_cell(one, means, m, k) for m in metrics])
     return header, rows
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import re
 
+from toolkit.evaluation.variants import value_text
 from toolkit.report.page import fig_png, fmt
 
 #: Most reference lines (combinations outside the sweep) a panel draws, and their styles.
@@ -23,14 +24,6 @@ REF_STYLES = [(0, (5, 2)), (0, (1, 1.5)), (0, (7, 2, 1, 2))]
 
 def _short(path: str) -> str:
     return path.split(".")[-1]
-
-
-def _text(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return f"{v:g}"
-    return str(v)
 
 
 def _significant(res, metric, key):
@@ -53,7 +46,7 @@ def variant_rows(res):
     rows = []
     for group, kind in (("features", "feature space"), ("selectors", "selector")):
         for name, v in (var.get(group) or {}).items():
-            params = ", ".join(f"{k}={_text(x)}" for k, x in v["params"].items()) or "defaults"
+            params = ", ".join(f"{k}={value_text(x)}" for k, x in v["params"].items()) or "defaults"
             note = ""
             if group == "features":
                 fi = (res.get("features") or {}).get(name, {})
@@ -69,7 +62,7 @@ def variant_rows(res):
             rows.append([name, kind, v["plugin"], params, by, note])
     for label, over in (var.get("costs") or {}).items():
         rows.append([label, "cost setting", "[costs]",
-                     ", ".join(f"{k}={_text(x)}" for k, x in over.items()), "[sweep]", ""])
+                     ", ".join(f"{k}={value_text(x)}" for k, x in over.items()), "[sweep]", ""])
     return header, rows
 
 
@@ -87,7 +80,7 @@ def sweep_lines(res) -> list:
     sw = res.get("sweep")
     if not sw:
         return []
-    params = "; ".join(f"{p} = {', '.join(_text(v) for v in vals)}"
+    params = "; ".join(f"{p} = {', '.join(value_text(v) for v in vals)}"
                        for p, vals in sw["parameters"].items())
     how = "every combination" if sw["mode"] == "product" else "the i-th values together"
     return [f"Sweep ({sw['mode']}: {how}): {params}. {sw['points']} points, "
@@ -130,7 +123,7 @@ def sweep_figures(res) -> dict:
 
         def group_of(k):  # the colour: the other swept values (and feature space)
             parts = [base(k)] if len(bases) > 1 else []
-            parts += [f"{_short(p)}={_text(assign[k][p])}" for p in others if p in assign[k]]
+            parts += [f"{_short(p)}={value_text(assign[k][p])}" for p in others if p in assign[k]]
             return ", ".join(parts)
 
         # a line per colour group and selector (the selector: line style and marker)
@@ -144,7 +137,7 @@ def sweep_figures(res) -> dict:
         sstyle = {s: st for s, st in zip(sels, [("-", "o"), ("--", "s"), (":", "^"),
                                                 ("-.", "D"), ("-", "v"), ("--", "P")])}
         refs = [k for k in assign if k not in members and means.get(k)][:MAX_REFERENCES]
-        x_of = {_text(v): i for i, v in enumerate(values)}
+        x_of = {value_text(v): i for i, v in enumerate(values)}
         ns = len(series)
         width = 0.6 if ns > 1 else 0.0
         offs = {s: (i - (ns - 1) / 2) * (width / max(1, ns - 1) if ns > 1 else 0)
@@ -162,7 +155,7 @@ def sweep_figures(res) -> dict:
                     v = means[k].get(m)
                     if v is None or v["mean"] is None:
                         continue
-                    pts.append((x_of[_text(assign[k][path])] + offs[s], v, k))
+                    pts.append((x_of[value_text(assign[k][path])] + offs[s], v, k))
                 pts.sort(key=lambda t: t[0])
                 if not pts:
                     continue
@@ -190,7 +183,7 @@ def sweep_figures(res) -> dict:
                     continue
                 ax.axhline(v["mean"], color="0.35" if k == best else "0.55", lw=1.1,
                            ls=REF_STYLES[j], zorder=1)
-            ax.set_xticks(range(len(values)), [_text(v) for v in values], fontsize=8)
+            ax.set_xticks(range(len(values)), [value_text(v) for v in values], fontsize=8)
             ax.set_xlim(-0.5, len(values) - 0.5)
             ax.set_xlabel(_short(path), fontsize=8)
             d = meta["direction"]
