@@ -49,6 +49,17 @@ def means(res) -> dict:
             for k, d in res["summary"]["means"].items()}
 
 
+def assert_scores_as_local(res, local):
+    """A few scores of every combination and sequence equal the local run's (to 1e-5: a
+    results file's round trip)."""
+    def few(r, wrap=lambda x: x):
+        return {k: {s: {m: wrap(d[m]) for m in ("height_rmse", "pixel_rmse", "frames")}
+                    for s, d in c["sequences"].items()}
+                for k, c in r["combinations"].items()}
+
+    assert few(res) == few(local, lambda x: pytest.approx(x, rel=1e-5))
+
+
 def local_cluster(n=2, **kw):
     return distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                     host="127.0.0.1", dashboard_address=None, **kw)
@@ -212,13 +223,7 @@ def test_compare_command_runs_on_a_scheduler(client, tmp_path, small_corpus_path
     assert re.search(rf"cluster: scheduler {address}, [12] workers", capsys.readouterr().out)
     res = load_results(out / "results.json")
     assert res["config"]["run"]["scheduler"] == address
-    assert {k: {s: {m: d[m] for m in ("height_rmse", "pixel_rmse", "frames")}
-                for s, d in c["sequences"].items()}
-            for k, c in res["combinations"].items()} == \
-        {k: {s: {m: pytest.approx(d[m], rel=1e-5) for m in ("height_rmse", "pixel_rmse",
-                                                            "frames")}
-             for s, d in c["sequences"].items()}
-         for k, c in local_results["combinations"].items()}
+    assert_scores_as_local(res, local_results)
 
 
 # --------------------------------------------------------------------------------------

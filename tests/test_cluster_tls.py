@@ -13,6 +13,8 @@ from toolkit.evaluation.results import load_results
 
 distributed = pytest.importorskip("distributed")
 
+from tests.test_cluster import assert_scores_as_local  # noqa: E402 - needs distributed
+
 SMALL = ('[report]\nvideos = 0\n[metrics]\nbootstrap = 100\nscatter_samples = 200\n'
          'strip_frames = 8\n[split]\ntest_fraction = 0.25\n')
 
@@ -43,13 +45,7 @@ def test_compare_command_starts_a_local_cluster(tmp_path, small_corpus_path, loc
     assert "LocalCluster of 2 worker processes at tcp://127.0.0.1:" in capsys.readouterr().out
     res = load_results(out / "results.json")
     assert res["config"]["run"]["cluster"] == "local:2"
-    assert {k: {s: {m: d[m] for m in ("height_rmse", "pixel_rmse", "frames")}
-                for s, d in c["sequences"].items()}
-            for k, c in res["combinations"].items()} == \
-        {k: {s: {m: pytest.approx(d[m], rel=1e-5) for m in ("height_rmse", "pixel_rmse",
-                                                            "frames")}
-             for s, d in c["sequences"].items()}
-         for k, c in local_results["combinations"].items()}
+    assert_scores_as_local(res, local_results)
 
 
 # --------------------------------------------------------------------------------------

@@ -165,6 +165,13 @@ def test_two_identical_feature_spaces_are_not_different_on_any_metric(small_corp
     finally:
         registry.unregister_entry_point(FEATURES_GROUP, "pcatwin")
         registry.clear_cache()
+    assert_two_combinations_not_different(res)
+
+
+def assert_two_combinations_not_different(res) -> list:
+    """Two combinations that select the same paths: on every tested metric the paired test
+    against the best has no nonzero difference and is not significant, and the summary
+    table marks one best (*) and the other not different (~). Returns the tested metrics."""
     summ = res["summary"]
     assert summ["common"]["n"] >= 6
     tested = [m for m, meta in res["metrics"].items()
@@ -178,4 +185,5 @@ def test_two_identical_feature_spaces_are_not_different_on_any_metric(small_corp
     header, rows = summary_rows(res)
     for i, m in enumerate(header[1:], start=1):
         if m in tested:
-            assert sorted(r[i][-1] for r in rows) == ["*", "~"]
+            assert sorted(r[i][-1] for r in rows) == ["*", "~"], m
+    return tested

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.test_harness import assert_two_combinations_not_different
 from toolkit.cli import main
 from toolkit.commands.compare import parse_sweep
 from toolkit.config import load_config
@@ -197,23 +198,14 @@ def test_one_plugin_under_two_names_is_fitted_once_and_not_different_on_any_metr
     assert res["variants"]["features"]["pca_b"]["params"] == {"n_components": 8}
     assert set(res["combinations"]) == {"pca_a/greedy", "pca_b/greedy"}
     summ = res["summary"]
-    assert summ["common"]["n"] >= 6
-    ranked = [m for m, meta in res["metrics"].items() if meta["direction"]]
-    tested = [m for m in ranked if "timing" not in res["metrics"][m]["needs"]]
-    assert tested and set(summ["vs_best"]) == set(tested)
     for m in res["metrics"]:  # every metric, timings too: one selection served both names
         a, b = summ["means"]["pca_a/greedy"].get(m), summ["means"]["pca_b/greedy"].get(m)
         assert a == b
-    for m in tested:
-        vb = summ["vs_best"][m]
-        assert vb["attainable"]
-        (t,) = vb["tests"]
-        assert t["n_nonzero"] == 0 and not t["significant"]
+    tested = assert_two_combinations_not_different(res)
+    ranked = [m for m, meta in res["metrics"].items() if meta["direction"]]
     header, rows = summary_rows(res)
     for i, m in enumerate(header[1:], start=1):
-        if m in tested:
-            assert sorted(r[i][-1] for r in rows) == ["*", "~"], m
-        elif m in ranked:  # a timing: ranked, not tested, and equal
+        if m in ranked and m not in tested:  # a timing: ranked, not tested, and equal
             assert len({r[i].rstrip(" *~") for r in rows}) == 1
 
 
