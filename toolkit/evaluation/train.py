@@ -193,8 +193,8 @@ class Evaluator:
             raise ConfigError(f"train.objective = {objective!r}: {e}; or train with "
                               "train.objective = \"pixel\"") from None
         # the code and the feature values too: an edited plugin or toolkit, or a refitted
-        # space, never serves the old evaluations
-        code = code_fingerprint(selector_name, select_metrics((), provided_inputs(db)))
+        # space, never serves the old evaluations (the metrics: those it scores with)
+        code = code_fingerprint(selector_name, self._metrics)
         versions = plugin_versions([space.name], [selector_name])
         ident = json.dumps([__version__, versions, db.content_hash, space.name, space.params,
                             self.exclude_os, selector_name, self.selector_params, objective,
