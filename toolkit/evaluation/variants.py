@@ -429,9 +429,6 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
         first.setdefault(v.identity, name)
     todo = list(first.items())
     exclude = tuple(int(o) for o in exclude_os)
-    inner = progress if len(todo) == 1 else False
-    work = (delayed(_fit_one)(db, features[n].plugin, features[n].params, exclude, inner)
-            for _, n in todo)
     if executor is not None and executor.distributed and len(todo) > 1:
         shared = executor.share(db)
         outs = executor.map(_fit_one, [(shared, features[n].plugin, features[n].params,
@@ -440,8 +437,11 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
                             desc="feature spaces", unit="space", progress=progress)
         it, progress = iter(outs), False  # the executor's bar followed the fits
     else:
+        inner = progress if len(todo) == 1 else False
         n_jobs = 1 if len(todo) <= 1 else jobs
-        it = Parallel(n_jobs=n_jobs, return_as="generator")(work)
+        it = Parallel(n_jobs=n_jobs, return_as="generator")(
+            delayed(_fit_one)(db, features[n].plugin, features[n].params, exclude, inner)
+            for _, n in todo)
     done = {}
     for (ident, name), out in zip(todo, bar(it, total=len(todo), desc="feature spaces",
                                             unit="space",
