@@ -124,6 +124,34 @@ def test_max_candidates_keeps_the_lowest_target_costs():
         np.testing.assert_allclose(tc, ftc[np.searchsorted(fc, c)])
 
 
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("K", [1, 5, 12, 40])
+def test_max_candidates_are_the_first_k_by_target_cost_then_sample_index(seed, K):
+    # the rule of toolkit.selection.candidates, against a plain sort of every available
+    # sample: many samples share a context row (long phones, n = 1), so the K-th cost is
+    # often tied, and ties go to the lower sample index
+    X, os_, fn, ph = _arrays(seed=seed, n_seq=8, frames=40)
+    prm = CostParams(n=1, max_candidates=K)
+    t = _targets(["SIL", "AA", "M", "M", "IY", "AA", "SIL"])
+    lat = build_lattice(X, os_, fn, ph, t, prm, exclude_os=[2, 5])
+    sil = INV.index("SIL")
+    ctx = costs.sample_context(os_, fn, ph, 1, sil)
+    tctx, v = t.context(1), prm.context_weights()
+    for i in range(len(t.phone)):
+        pool = np.flatnonzero((ph == t.phone[i]) & ~np.isin(os_, [2, 5]))
+        tc = costs.target_costs(lat.M, tctx[i:i + 1], ctx[pool], v)[0]
+        want = np.sort(pool[np.lexsort((pool, tc))[:K]])
+        np.testing.assert_array_equal(lat.candidates(i), want)
+        np.testing.assert_array_equal(lat.target_costs(i, weighted=False),
+                                      tc[np.searchsorted(pool, want)])
+    # full lists: every available sample, its cost bit for bit the formula's
+    full = build_lattice(X, os_, fn, ph, t, prm.replace(max_candidates=None), exclude_os=[2, 5])
+    for i in range(len(t.phone)):
+        c = full.candidates(i)
+        np.testing.assert_array_equal(full.target_costs(i, weighted=False),
+                                      costs.target_costs(full.M, tctx[i:i + 1], ctx[c], v)[0])
+
+
 def test_phone_without_samples_falls_back_to_nearest_with_a_warning():
     X, os_, fn, ph = _arrays(phones=("SIL", "AA", "M", "IY"))
     # B has no samples; its viseme class mate M does, so M is its nearest phone

@@ -129,7 +129,7 @@ def test_viterbi_with_every_pruning_matches_brute_force(prune_everything, monkey
 
 
 def test_per_database_tables_are_shared_by_content_and_never_stale():
-    from toolkit.selection import costs, neighbours
+    from toolkit.selection import candidates, costs, neighbours
 
     X, os_, fn, ph = _clustered(6)
     t = Targets([INV.index(p) for p in ("SIL", "AA", "M")], 25.0, INV)
@@ -145,9 +145,13 @@ def test_per_database_tables_are_shared_by_content_and_never_stale():
     np.testing.assert_array_equal(c._neighbours._nbr, neighbours.neighbour_table(os_, fn2,
                                                                                  deltas))
     key = [k for k in neighbours._TABLES if k[0] == "contexts"]
-    assert key  # the sample contexts are cached too ...
-    ctx = neighbours.cached_table("contexts", lambda: None, (os_, fn2, ph), (2, INV.index("SIL")))
-    np.testing.assert_array_equal(ctx, costs.sample_context(os_, fn2, ph, 2, INV.index("SIL")))
+    assert key  # the sample contexts (and the phone order) are cached too ...
+    sil = INV.index("SIL")
+    ctx, order, start = candidates.database_tables(os_, fn2, ph, 2, sil, len(INV))
+    again = candidates.database_tables(os_.copy(), fn2.copy(), ph.copy(), 2, sil, len(INV))
+    assert all(x is y for x, y in zip(again, (ctx, order, start)))
+    assert not ctx.flags.writeable and not order.flags.writeable
+    np.testing.assert_array_equal(ctx, costs.sample_context(os_, fn2, ph, 2, sil))
     # ... and the same path comes out of a lattice built on cached tables
     for lat in (a, b):
         assert ViterbiSelector().select(lat).total == pytest.approx(_dense_viterbi(lat))

@@ -70,6 +70,26 @@ def test_unbounded_lag_equals_offline_viterbi_bit_exact(speaker, centre):
     assert sum(f.decision.reason == "converged" for f in frames) > lat.n_steps // 2
 
 
+def test_capped_candidates_are_the_offline_lattices_ties_included(speaker):
+    # max_candidates: the stream and the offline lattice choose the same K candidates
+    # (toolkit.selection.candidates, ties to the lower sample index), so the unbounded
+    # stream still finds the offline path
+    from toolkit.selection import CostParams
+
+    db, X, phones, durs = speaker
+    prm = CostParams(max_candidates=25)
+    tg = targets_from_phones(phones, durs, db.fps, db.inventory)
+    lat = lattice_from_database(db, X, tg, prm, exclude_os=HELD)
+    off = run_selector(get_selector("viterbi")(), lat)
+    base = StreamingDatabase.from_database(db, X, prm, exclude_os=HELD)
+    st = open_stream(base, lag=None)
+    frames = st.push(phones, durs) + st.end()
+    n = [lat.n_candidates(i) for i in range(lat.n_steps)]
+    assert max(n) == 25 and sum(k == 25 for k in n) > lat.n_steps // 2  # mostly capped
+    assert np.array_equal([f.index for f in frames], off.indices)
+    np.testing.assert_allclose([f.tc for f in frames], off.tc, rtol=1e-12)
+
+
 @pytest.mark.parametrize("lag", [0, 3, 10])
 def test_lag_bounds_every_frame_and_forced_frames_are_reported(speaker, lag):
     db, X, phones, durs = speaker

@@ -6,7 +6,8 @@ phone distance matrix ``M`` (with a warning naming both). Target costs are compu
 distinct candidate set, for all the steps that use it in one call
 (:func:`toolkit.selection.costs.target_costs`), so consecutive targets with the same phone
 share one candidate array. With ``max_candidates = K`` each target keeps its K candidates of
-lowest target cost instead.
+lowest target cost instead (ties to the lower sample index; :mod:`toolkit.selection.candidates`,
+shared with the stream).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from toolkit.errors import DatabaseError
 from toolkit.selection import costs as _costs
 from toolkit.selection.costs import CostParams
 from toolkit.selection.lattice import Lattice
-from toolkit.selection.neighbours import cached_table
+from toolkit.selection.candidates import PhoneCandidates, database_tables
 
 
 def lattice_from_database(db, features, targets, params=None, exclude_os=(), **kw) -> Lattice:
@@ -117,19 +118,14 @@ def build_lattice(features, os, fn, phone, targets, params=None, *, exclude_os=(
         if M.shape != (n_phones, n_phones):
             raise ValueError(f"M must have shape ({n_phones}, {n_phones}), got {M.shape}")
 
-    cand_idx = np.flatnonzero(avail)
-    order = np.argsort(phone[cand_idx], kind="stable")
-    by_phone = np.split(cand_idx[order],
-                        np.cumsum(np.bincount(phone[cand_idx], minlength=n_phones))[:-1])
+    sctx, order, start = database_tables(os, fn, phone, params.n,
+                                         _costs.silence_index(inventory), n_phones)
+    pool = PhoneCandidates(sctx, order, start, avail)
+    by_phone = [pool.by_phone(b) for b in range(n_phones)]
     held = f" (held out: sequences {exclude.tolist()})" if exclude.size else ""
     source_phone = _source_phones(targets.phone, by_phone, M, inventory, held)
-    silence = _costs.silence_index(inventory)
-    sctx = cached_table("contexts", lambda: _costs.sample_context(os, fn, phone, params.n,
-                                                                  silence),
-                        (os, fn, phone), (params.n, silence))
-    set_of_step, sets, tcs = _candidate_sets(
-        source_phone, by_phone, M, targets.context(params.n), sctx, params.context_weights(),
-        params.max_candidates)
+    set_of_step, sets, tcs = _candidate_sets(source_phone, pool, M, targets.context(params.n),
+                                             params.context_weights(), params.max_candidates)
     return Lattice(features=features, os=os, fn=fn, phone=phone, targets=targets,
                    params=params, inventory=inventory, M=M, source_phone=source_phone,
                    set_of_step=set_of_step, sets=sets, tcs=tcs, dtype=dtype)
@@ -147,8 +143,8 @@ def _source_phones(target_phone, by_phone, M, inventory, held: str) -> np.ndarra
     return src[target_phone]
 
 
-def _candidate_sets(source_phone, by_phone, M, tctx, sctx, v, K):
-    """Candidate arrays and target costs of every step.
+def _candidate_sets(source_phone, pool, M, tctx, v, K):
+    """Candidate arrays and target costs of every step (:meth:`PhoneCandidates.choose`).
 
     Returns ``set_of_step`` (T,), the list of candidate arrays (one per source phone, or one
     per step with ``K``) and the list of per-step raw target-cost vectors.
@@ -159,18 +155,13 @@ def _candidate_sets(source_phone, by_phone, M, tctx, sctx, v, K):
     tcs: list = [None] * T
     for b in np.unique(source_phone):
         steps = np.flatnonzero(source_phone == b)
-        C = by_phone[b]
-        TC = _costs.target_costs(M, tctx[steps], sctx[C], v)
-        if K is None or K >= len(C):
+        full, chosen, TC = pool.choose(int(b), M, tctx[steps], v, K)
+        if full:
             set_of_step[steps] = len(sets)
-            sets.append(C)
-            for r, i in enumerate(steps):
-                tcs[i] = TC[r]
-        else:
-            for r, i in enumerate(steps):
-                keep = np.argpartition(TC[r], K - 1)[:K]
-                keep.sort()  # sample-index order, like the full lists
+            sets.append(chosen[0])
+        for r, i in enumerate(steps):
+            if not full:
                 set_of_step[i] = len(sets)
-                sets.append(C[keep])
-                tcs[i] = TC[r, keep]
+                sets.append(chosen[r])
+            tcs[i] = TC[r]
     return set_of_step, sets, tcs

@@ -465,10 +465,16 @@ def phone_distance_matrix(features, phone, n_phones: int, inventory=None) -> np.
     if features.ndim != 2 or len(features) != len(phone):
         raise ValueError(f"features must be (n_samples, d) matching phone ({len(phone)}), "
                          f"got {features.shape}")
+    import scipy.sparse as sp
+
     d = features.shape[1]
     counts = np.bincount(phone, minlength=n_phones)[:n_phones].astype(float)
-    sums = np.stack([np.bincount(phone, weights=features[:, c], minlength=n_phones)[:n_phones]
-                     for c in range(d)], axis=1) if d else np.zeros((n_phones, 0))
+    # the per-phone sums as one sparse product with the one-hot phone matrix: in sample
+    # order, as a bincount per column would add them, in one pass over the features
+    keep = phone < n_phones
+    onehot = sp.csr_matrix((np.ones(int(keep.sum())), (phone[keep], np.flatnonzero(keep))),
+                           shape=(n_phones, len(phone)))
+    sums = np.asarray(onehot @ features) if d else np.zeros((n_phones, 0))
     have = counts > 0
     means = np.zeros((n_phones, d))
     means[have] = sums[have] / counts[have, None]

@@ -43,16 +43,19 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _on_candidates(features, sets) -> np.ndarray:
-    # centred on the candidates' mean, every other row (held out, or of a phone no target
-    # has) set to that mean: the all-pairs vectors of the candidates, float rounding
-    # included, then depend on the candidates alone (no other row is ever read)
-    q = np.asarray(features, dtype=np.float64)
-    cand = np.unique(np.concatenate(sets)) if len(sets) else np.zeros(0, np.int64)
-    out = np.zeros_like(q)
-    if len(cand):
-        out[cand] = q[cand] - q[cand].mean(axis=0)
-    return out
+def _candidate_rows(sets, n: int) -> np.ndarray:
+    # the pair vectors are computed on the candidates alone and centred on their mean (every
+    # other row is zero and never read): the all-pairs vectors of the candidates, float
+    # rounding included, then depend on the candidates alone, and their cost does not grow
+    # with the rest of the database
+    if not len(sets):
+        return np.zeros(0, np.int64)
+    if len(sets) == 1:
+        return np.asarray(sets[0], dtype=np.int64)
+    mask = np.zeros(n, bool)
+    for s in sets:
+        mask[s] = True
+    return np.flatnonzero(mask)
 
 
 class Lattice:
@@ -97,8 +100,8 @@ class Lattice:
         self._sets = [_frozen(s) for s in sets]
         self._tcs = [_frozen(t) for t in tcs]
         self._wtcs = [None] * len(tcs)
-        self._vectors = minplus.pair_vectors(_on_candidates(features, self._sets),
-                                             params.alpha_c, self.dtype)
+        self._vectors = minplus.pair_vectors(features, params.alpha_c, self.dtype,
+                                             rows=_candidate_rows(self._sets, len(os)))
         deltas, g_col, f_col = _costs.offset_costs(params)
         self._neighbours = NeighbourTables(os, fn, self._sets, self._set_of_step,
                                            self._vectors.Q, deltas, g_col, f_col,

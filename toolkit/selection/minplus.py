@@ -65,19 +65,35 @@ class PairVectors(NamedTuple):
     Q: np.ndarray
 
 
-def pair_vectors(features, alpha_c: float, dtype=np.float32) -> PairVectors:
-    """The :class:`PairVectors` of ``features`` (n_samples, d) for weight ``alpha_c``."""
+def pair_vectors(features, alpha_c: float, dtype=np.float32, rows=None) -> PairVectors:
+    """The :class:`PairVectors` of ``features`` (n_samples, d) for weight ``alpha_c``,
+    centred on their mean.
+
+    With ``rows`` (sorted sample indices), only those rows are computed, centred on their
+    own mean; every other row is zero and must not be read (a lattice reads its
+    candidates' rows only, so its cost does not grow with the database).
+    """
     dtype = np.dtype(dtype)
-    q = np.asarray(features, dtype=np.float64)
+    features = np.asarray(features)
+    n, d = features.shape
+    q = np.asarray(features if rows is None else features[rows], dtype=np.float64)
     q = q - q.mean(axis=0) if len(q) else q
     sq = np.einsum("ij,ij->i", q, q)
-    n, d = q.shape
-    U = np.empty((n, d + 2), dtype=dtype)
+    U = np.empty((len(q), d + 2), dtype=dtype)
     U[:, :d], U[:, d], U[:, d + 1] = q, sq, 1.0
-    V0 = np.empty((n, d + 2), dtype=dtype)
+    V0 = np.empty((len(q), d + 2), dtype=dtype)
     V0[:, :d], V0[:, d], V0[:, d + 1] = -2.0 * q, 1.0, sq
     Vc = V0 * dtype.type(alpha_c * alpha_c)
-    return PairVectors(U, V0, Vc, np.ascontiguousarray(q, dtype=dtype))
+    Q = q.astype(dtype)
+    if rows is None:
+        return PairVectors(U, V0, Vc, Q)
+
+    def spread(a):  # the rows' values at their sample indices, zero elsewhere
+        out = np.zeros((n, a.shape[1]), dtype=dtype)
+        out[rows] = a
+        return out
+
+    return PairVectors(spread(U), spread(V0), spread(Vc), spread(Q))
 
 
 def distances(vectors: PairVectors, rows, cols) -> np.ndarray:

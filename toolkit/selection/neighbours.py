@@ -61,7 +61,8 @@ TABLE_CACHE_SIZE = 8
 _TABLES: dict = {}
 
 
-def _digest(*arrays) -> str:
+def digest(*arrays) -> str:
+    """A hash of the arrays' dtypes, shapes and contents."""
     h = hashlib.blake2b(digest_size=16)
     for a in arrays:
         a = np.ascontiguousarray(a)
@@ -70,20 +71,24 @@ def _digest(*arrays) -> str:
     return h.hexdigest()
 
 
-def cached_table(kind: str, make, arrays, extra=()) -> np.ndarray:
-    """``make()``, remembered by the content of ``arrays`` (and ``extra``, hashable).
+def cached_table(kind: str, make, arrays, extra=()):
+    """``make()`` (an array, or a tuple of arrays), remembered by the content of ``arrays``
+    (and ``extra``, hashable).
 
     The per-database tables (sample contexts, neighbour tables) depend on the database's
     ``os``, ``fn`` and ``phone`` only, not on the targets or the held-out sequences: a
     training run or a comparison builds hundreds of lattices over one database and reuses
-    them. Keyed by a hash of the array contents (about a millisecond at 90000 samples),
-    so a changed array never serves a stale table; the result is read-only and shared.
+    them. Keyed by a hash of the array contents (about a millisecond at 90000 samples; a
+    caller that looks up several tables of one database passes its :func:`digest` in
+    ``extra`` and no arrays), so a changed array never serves a stale table; the result is
+    read-only and shared.
     """
-    key = (kind, _digest(*arrays), tuple(extra))
+    key = (kind, digest(*arrays), tuple(extra))
     hit = _TABLES.get(key)
     if hit is None:
         hit = make()
-        hit.flags.writeable = False
+        for a in (hit if isinstance(hit, tuple) else (hit,)):
+            a.flags.writeable = False
         _TABLES[key] = hit
         while len(_TABLES) > TABLE_CACHE_SIZE:
             _TABLES.pop(next(iter(_TABLES)))

@@ -12,8 +12,9 @@ known once the phones cover the frame's centre, ``(i + 0.5) / fps``.
 
 Everything is priced with the offline definitions, so natural continuations are free exactly
 as offline: candidates are the same-phone samples (:func:`build_lattice`'s fallback to the
-nearest phone by ``M``, ``max_candidates``), target costs come from
-:func:`toolkit.selection.costs.target_costs`, and the min-plus step is
+nearest phone by ``M``, ``max_candidates`` with its ties), chosen with their target costs by
+the offline lattice's :class:`toolkit.selection.candidates.PhoneCandidates`, and the
+min-plus step is
 :func:`toolkit.selection.minplus.best_transitions` with the same-sequence neighbours priced
 from :func:`toolkit.selection.costs.offset_costs`. The text-independent part (``M``, the
 samples' contexts, the pair vectors, the neighbour table) is computed once per database by
@@ -43,6 +44,7 @@ from toolkit.errors import AlignmentError, ConfigError, DatabaseError
 from toolkit.selection import costs as _costs
 from toolkit.selection import minplus
 from toolkit.selection.costs import CostParams
+from toolkit.selection.candidates import PhoneCandidates, database_tables
 from toolkit.selection.neighbours import StepNeighbours, neighbour_table
 
 #: Candidate-set pairs whose neighbour tables a stream keeps (least recently used dropped).
@@ -217,16 +219,13 @@ class StreamingDatabase:
         self.M = (_costs.phone_distance_matrix(features[avail], phone[avail], n_phones,
                                                self.inventory)
                   if M is None else np.asarray(M, dtype=float))
-        cand = np.flatnonzero(avail)
-        order = np.argsort(phone[cand], kind="stable")
-        self.by_phone = np.split(cand[order], np.cumsum(
-            np.bincount(phone[cand], minlength=n_phones))[:-1])
-        for s in self.by_phone:
-            s.flags.writeable = False
+        self.silence = _costs.silence_index(self.inventory)
+        #: the candidates offline lattices choose from (the same choice, the same ties)
+        self.pool = PhoneCandidates(*database_tables(os, fn, phone, params.n, self.silence,
+                                                     n_phones), avail)
+        self.by_phone = [self.pool.by_phone(b) for b in range(n_phones)]
         self._has = np.array([len(c) > 0 for c in self.by_phone])
         self._fallback: dict = {}
-        self.silence = _costs.silence_index(self.inventory)
-        self.sctx = _costs.sample_context(os, fn, phone, params.n, self.silence)
         self.v = params.context_weights()
         # the pair vectors, centred as the offline lattice centres them on its candidates
         if phones is None:
@@ -235,9 +234,7 @@ class StreamingDatabase:
             centre = [self.source_phone(self.inventory.index(normalise_label(p, self.inventory)),
                                         warn=False) for p in phones]
         rows = np.unique(np.concatenate([self.by_phone[b] for b in sorted(set(centre))]))
-        q = np.zeros_like(np.asarray(features, dtype=np.float64))
-        q[rows] = features[rows] - np.asarray(features[rows], dtype=np.float64).mean(axis=0)
-        self.vectors = minplus.pair_vectors(q, params.alpha_c, self.dtype)
+        self.vectors = minplus.pair_vectors(features, params.alpha_c, self.dtype, rows=rows)
         deltas, self._g_col, f_col = _costs.offset_costs(params)
         self._f_col = np.asarray(f_col, dtype=self.dtype)
         self._nbr = neighbour_table(os, fn, deltas)
@@ -355,24 +352,20 @@ class StreamLattice:
         K = self.params.max_candidates
         for b in np.unique(src):
             rows = np.flatnonzero(src == b)
-            C = base.by_phone[b]
-            TC = _costs.target_costs(base.M, ctx[rows], base.sctx[C], base.v)
+            full, chosen, TC = base.pool.choose(int(b), base.M, ctx[rows], base.v, K)
             for r, k in enumerate(rows):
                 i = start + int(k)
-                if K is None or K >= len(C):
+                if full:
                     self._sets[i] = int(b)
-                    self._arrays[int(b)] = C
-                    tc = TC[r]
+                    self._arrays[int(b)] = chosen[r]
                 else:
-                    keep = np.argpartition(TC[r], K - 1)[:K]
-                    keep.sort()
                     sid = self._n_sets
                     self._n_sets += 1
-                    arr = C[keep]
+                    arr = chosen[r]
                     arr.flags.writeable = False
                     self._arrays[sid] = arr
                     self._sets[i] = sid
-                    tc = TC[r, keep]
+                tc = TC[r]
                 tc = np.ascontiguousarray(tc)
                 tc.flags.writeable = False
                 self._tcs[i] = tc
