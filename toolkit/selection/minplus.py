@@ -103,10 +103,19 @@ def distances(vectors: PairVectors, rows, cols) -> np.ndarray:
     -------
     ndarray of shape (len(rows), len(cols)), in the vectors' dtype
     """
-    f = vectors.V0[rows] @ vectors.U[cols].T
-    np.maximum(f, 0, out=f)
-    np.sqrt(f, out=f)
-    return f
+    return _root(vectors.V0[rows] @ vectors.U[cols].T)
+
+
+def _root(s):
+    """``sqrt(|s|)`` in place: the distance from the product form's squared distance.
+
+    The product can fall a little below zero for (nearly) equal vectors, by less than its
+    round-off (:func:`_tolerance`); folding that back with ``abs`` instead of clamping to
+    zero moves ``f`` by no more than the same bound, and ``np.abs`` runs about five times
+    faster than ``np.maximum(s, 0)`` (which handles NaN), the costliest pass of a step.
+    """
+    np.abs(s, out=s)
+    return np.sqrt(s, out=s)
 
 
 def step_arguments(A, acc, prev):
@@ -224,9 +233,7 @@ def _undominated(vectors, rows, a, tol: float) -> np.ndarray:
     # two rounds: the cheapest few against everyone, then all the dominators against the
     # survivors (most are dropped by the first round, for a fraction of the work)
     for q in (p[:max(1, m // 6)], p):
-        F = vectors.U[rows[keep]] @ vectors.Vc[rows[q]].T  # (alpha_c f)^2
-        np.maximum(F, 0, out=F)
-        np.sqrt(F, out=F)
+        F = _root(vectors.U[rows[keep]] @ vectors.Vc[rows[q]].T)  # alpha_c f
         F += a[q].astype(F.dtype)
         # a predecessor does not dominate itself
         self_ = np.flatnonzero(np.isin(keep, q))
@@ -246,9 +253,7 @@ def _dense_prefix(vectors, rows, a_sorted, cols, wp, sbest, tol: float):
     Lb = len(cols)
     Va = np.ascontiguousarray(vectors.Vc[rows].T)
     Ub = vectors.U[cols]
-    f0 = Ub @ Va[:, 0]  # alpha_c^2 f^2 to the cheapest predecessor
-    np.maximum(f0, 0, out=f0)
-    np.sqrt(f0, out=f0)
+    f0 = _root(Ub @ Va[:, 0])  # alpha_c f to the cheapest predecessor
     u = np.minimum(sbest, a_sorted[0] + wp + f0)
     # room for float round-off; the cheapest predecessor is always kept
     slack = 1e-6 * (1.0 + np.abs(u)) + tol
@@ -267,9 +272,7 @@ def _dense_prefix(vectors, rows, a_sorted, cols, wp, sbest, tol: float):
         e = min(e, s + max(1, BLOCK_ELEMENTS // int(n_sorted[e - 1])))
         m = int(n_sorted[e - 1])
         jj = jorder[s:e]
-        S = Ub[jj] @ Va[:, :m]
-        np.maximum(S, 0, out=S)
-        np.sqrt(S, out=S)
+        S = _root(Ub[jj] @ Va[:, :m])
         S += acc32[:m]
         k = S.argmin(axis=1)
         dbest[jj] = S[np.arange(e - s), k]
@@ -281,9 +284,7 @@ def _dense_prefix(vectors, rows, a_sorted, cols, wp, sbest, tol: float):
 
 def _direct(vectors, rows, cols, a, wp, nb, n_prev, prev):
     """Unpruned min-plus step in one block, for small candidate sets (few numpy calls)."""
-    S = vectors.U[cols] @ vectors.Vc[rows].T
-    np.maximum(S, 0, out=S)
-    np.sqrt(S, out=S)
+    S = _root(vectors.U[cols] @ vectors.Vc[rows].T)
     S += a.astype(vectors.U.dtype)
     # the same-sequence neighbours: their true cost instead of w_p + f
     jj, pp, ww = nb.rows, nb.prev, nb.weighted
