@@ -56,8 +56,9 @@ class StepNeighbours(NamedTuple):
     f: np.ndarray
 
 
-#: Per-database tables kept by :func:`cached_table` (the most recent ones).
-TABLE_CACHE_SIZE = 8
+#: Per-database tables kept by :func:`cached_table` (the most recent ones: three kinds per
+#: database and context width, for a few databases at once).
+TABLE_CACHE_SIZE = 16
 _TABLES: dict = {}
 
 
