@@ -110,10 +110,15 @@ class PhoneCandidates:
 def first_k(cost, K: int) -> np.ndarray:
     """Positions of the first ``K`` entries of ``cost`` in (cost, position) order, sorted by
     position; ``0 < K < len(cost)``. Linear time: one partition finds the K-th cost, and of
-    the entries equal to it the lowest positions are kept."""
-    level = np.partition(cost, K - 1)[K - 1]
-    below = np.flatnonzero(cost < level)
-    tied = np.flatnonzero(cost == level)[:K - len(below)]
-    keep = np.concatenate([below, tied])
+    the entries equal to it the lowest positions are kept (the partition's own choice
+    stands when it took them all)."""
+    part = np.argpartition(cost, K - 1)
+    first = part[:K]
+    level = cost[part[K - 1]]
+    if np.count_nonzero(cost == level) == np.count_nonzero(cost[first] == level):
+        keep = first  # every entry at the K-th cost is in: no tie to break
+    else:
+        below = first[cost[first] < level]
+        keep = np.concatenate([below, np.flatnonzero(cost == level)[:K - len(below)]])
     keep.sort()
     return keep

@@ -87,13 +87,12 @@ def pair_vectors(features, alpha_c: float, dtype=np.float32, rows=None) -> PairV
     Q = q.astype(dtype)
     if rows is None:
         return PairVectors(U, V0, Vc, Q)
-
-    def spread(a):  # the rows' values at their sample indices, zero elsewhere
-        out = np.zeros((n, a.shape[1]), dtype=dtype)
-        out[rows] = a
-        return out
-
-    return PairVectors(spread(U), spread(V0), spread(Vc), spread(Q))
+    # the rows' values at their sample indices, zero elsewhere: one scatter of the four
+    # side by side, returned as column views
+    w = d + 2
+    out = np.zeros((n, 3 * w + d), dtype=dtype)
+    out[rows] = np.hstack([U, V0, Vc, Q])
+    return PairVectors(out[:, :w], out[:, w:2 * w], out[:, 2 * w:3 * w], out[:, 3 * w:])
 
 
 def distances(vectors: PairVectors, rows, cols) -> np.ndarray:
