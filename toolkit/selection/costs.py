@@ -101,8 +101,10 @@ class CostParams:
         source's formula as written; with features scaled to natural frame steps it makes
         repeating a frame cheaper than playing the recording).
     max_candidates : int or None
-        Keep only the K candidates per target with the lowest target cost (None: all
-        same-phone samples). ``0`` is accepted as None, since TOML has no null.
+        Keep only the K candidates per target with the lowest target cost, ties to the
+        lower sample index (None: all same-phone samples;
+        :mod:`toolkit.selection.candidates`). ``0`` is accepted as None, since TOML has no
+        null.
 
     Raises
     ------
