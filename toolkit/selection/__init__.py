@@ -4,7 +4,8 @@
     Targets (one phone per frame) -> Lattice (candidates, target and concatenation costs)
         -> run_selector(selector, lattice) -> Path (selected samples, cost breakdown, time)
 
-Modules: ``targets``, ``costs`` (the definitions), ``build`` (candidates and target costs),
+Modules: ``targets``, ``costs`` (the definitions), ``build`` (the lattice's construction),
+``candidates`` (which samples are a target's candidates, and their target costs),
 ``lattice`` (the query API a selector reads), ``minplus`` (the pruned min-plus step),
 ``neighbours`` (the same-sequence fix-up), ``selector`` (the contract, ``run_selector``,
 ``synthesise``), ``streaming`` (targets as they arrive: ``StreamLattice``,
