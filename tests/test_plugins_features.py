@@ -6,19 +6,21 @@ from __future__ import annotations
 
 import importlib.util
 import pickle
+import platform
 import sys
 
 import numpy as np
 import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks as sklearn_checks
 from toolkit_plugins.autoencoder import AutoencoderFeatures
-from toolkit_plugins.lle import LLEFeatures
+from toolkit_plugins.lle import LLEFeatures, pardiso
 from toolkit_plugins.lle.eigensolver import (
     DENSE_BELOW,
     bottom_eigenvectors,
     fill_reducing_order,
     preconditioner_lu,
     reconstruction_operator,
+    resolve_factorisation,
 )
 from toolkit_plugins.lle.neighbours import (
     barycenter_weights,
@@ -222,15 +224,84 @@ def test_lle_preconditioner_inverts_the_shifted_cost_matrix(monkeypatch, with_me
         monkeypatch.setitem(sys.modules, "pymetis", None)  # import pymetis -> ImportError
     shift = 1e-3
     if with_metis:
-        solve = preconditioner_lu(a, shift)
+        solve = preconditioner_lu(a, shift, "superlu")
     else:
         with pytest.warns(RuntimeWarning, match="pymetis is not installed"):
-            solve = preconditioner_lu(a, shift)
+            solve = preconditioner_lu(a, shift, "superlu")
     s = (a + shift * sparse.identity(n)).tocsc()
     x = np.random.default_rng(1).standard_normal((n, 3))
     b = s.T @ (s @ x)
     np.testing.assert_allclose(solve(b), x, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(solve(b[:, 0]), x[:, 0], rtol=1e-6, atol=1e-6)
+
+
+PARDISO_EXPECTED = sys.platform.startswith("linux") and platform.machine() == "x86_64"
+needs_pardiso = pytest.mark.skipif(not pardiso.available() and not PARDISO_EXPECTED,
+                                   reason="Intel MKL PARDISO is x86-64 only")
+
+
+@needs_pardiso
+def test_lle_pardiso_preconditioner_inverts_the_shifted_cost_matrix():
+    # on x86-64 Linux the mkl wheel is a dependency: not loading it is a failure, not a skip
+    from scipy import sparse
+
+    a = _random_lle_operator()
+    n = a.shape[0]
+    s = (a + 1e-3 * sparse.identity(n)).tocsc()
+    solve = preconditioner_lu(a, 1e-3, "pardiso")
+    x = np.random.default_rng(1).standard_normal((n, 3))
+    b = s.T @ (s @ x)
+    np.testing.assert_allclose(solve(b), x, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(solve(b[:, 0]), x[:, 0], rtol=1e-6, atol=1e-6)
+    assert solve.nnz >= a.nnz
+    solve.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        solve(b)
+
+
+@needs_pardiso
+def test_pardiso_lu_solves_plainly_and_transposed_from_one_factor():
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+    from toolkit_plugins.lle.pardiso import PardisoLU
+
+    rng = np.random.default_rng(3)
+    # unsymmetric values and pattern, diagonally dominant
+    a = sparse.random(300, 300, density=0.02, random_state=4, format="csr")
+    a = (a + 5 * sparse.identity(300)).tocsr()
+    b = rng.standard_normal((300, 4))
+    with PardisoLU(a) as lu:
+        assert lu.perturbed_pivots == 0
+        np.testing.assert_allclose(lu.solve(b), spsolve(a.tocsc(), b), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(lu.solve(b, trans=True), spsolve(a.T.tocsc(), b),
+                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(lu.solve(b[:, 1], trans=True), spsolve(a.T.tocsc(), b[:, 1]),
+                                   rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="square"):
+        PardisoLU(sparse.random(4, 5, density=0.5, format="csr"))
+    empty = sparse.identity(5, format="lil")
+    empty[2, 2] = 0
+    with pytest.raises(ValueError, match="row 2 .* is empty"):
+        PardisoLU(empty.tocsr())
+
+
+@needs_pardiso
+def test_lle_pardiso_and_superlu_fits_agree():
+    images = make_check_images(DENSE_BELOW + 500, size=8)
+    a = LLEFeatures(n_components=3, factorisation="pardiso").fit(images)
+    b = LLEFeatures(n_components=3, factorisation="superlu").fit(images)
+    np.testing.assert_allclose(a.eigenvalues_, b.eigenvalues_, rtol=1e-6, atol=1e-13)
+    np.testing.assert_allclose(a.embedding_, b.embedding_, atol=1e-6)
+
+
+def test_lle_factorisation_names_a_bad_value_and_a_missing_library(monkeypatch):
+    images = make_check_images(60, size=8)
+    with pytest.raises(ValueError, match="factorisation must be one of .*'umfpack'"):
+        LLEFeatures(factorisation="umfpack").fit(images)
+    monkeypatch.setattr(pardiso, "available", lambda: False)
+    with pytest.raises(ValueError, match="pip install mkl"):
+        LLEFeatures(factorisation="pardiso").fit(images)
+    assert resolve_factorisation("auto") == "superlu"
 
 
 def test_lle_embedding_is_orthogonal_to_the_constant_vector():

@@ -10,6 +10,9 @@ One module per job:
 * :mod:`toolkit_plugins.lle.eigensolver`: the bottom eigenvectors of the sparse
   ``M = (I - W)^T (I - W)``, by LOBPCG with nested-dissection sparse-LU preconditioners, or
   densely for small problems;
+* :mod:`toolkit_plugins.lle.pardiso`: the LU of that preconditioner by Intel MKL PARDISO
+  (the ``mkl`` wheel), solved plainly and transposed from one factor; scipy's SuperLU
+  takes its place where MKL does not load;
 * :mod:`toolkit_plugins.lle.estimator`: :class:`LLEFeatures`, the plugin, which ties them
   together and maps new images out of sample with LLE's own barycentric rule.
 

@@ -8,9 +8,10 @@ orthogonal to the constant vector, which ``M`` annihilates (:func:`bottom_eigenv
 Two solvers: LAPACK on the dense ``M`` (exact, O(n^3) time and O(n^2) memory; used below
 :data:`DENSE_BELOW` samples) and LOBPCG on the sparse ``M`` with the constant vector as a
 constraint, preconditioned by the sparse LU of ``I - W + eps I``, whose plain and
-transposed solves together nearly apply ``M^-1`` (:func:`preconditioner_lu`). The LUs are taken in a
-nested-dissection order from METIS (:func:`fill_reducing_order`), which keeps their fill
-small. Either way the constant vector is then removed exactly and the rest rotated onto
+transposed solves together nearly apply ``M^-1`` (:func:`preconditioner_lu`). The LU is
+Intel MKL PARDISO's (:mod:`toolkit_plugins.lle.pardiso`) where MKL loads, else scipy's
+SuperLU; both take it in a nested-dissection order from METIS (PARDISO its own,
+SuperLU :func:`fill_reducing_order`), which keeps its fill small. Either way the constant vector is then removed exactly and the rest rotated onto
 ``M``'s eigenvectors (Rayleigh-Ritz), so that a nearly degenerate bottom of the spectrum
 cannot leave a constant component in the result.
 """
@@ -60,7 +61,8 @@ def reconstruction_operator(weights, indices):
 
 
 def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: float = 1e-9,
-                        max_iter: int = 300, random_state: int = 0, timings=None):
+                        max_iter: int = 300, random_state: int = 0, timings=None,
+                        factorisation: str = "auto"):
     """Bottom eigenvectors of ``M = a^T a`` orthogonal to the constant vector.
 
     Parameters
@@ -75,6 +77,8 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
         should it break down, the dense solver up to
         ``DENSE_FALLBACK_MAX`` samples); 'dense': LAPACK on the dense ``M`` (exact, O(n^3)).
     tol, max_iter : LOBPCG's tolerance and iteration limit.
+    factorisation : {'auto', 'pardiso', 'superlu'}
+        Who takes the preconditioner's LU (:func:`preconditioner_lu`).
     timings : dict, optional
         Receives the seconds of the 'factorisation' (the preconditioner) and of the
         'eigensolver' (the iterations or LAPACK, and the final rotation).
@@ -99,7 +103,7 @@ def bottom_eigenvectors(a, n_components: int, *, solver: str = "lobpcg", tol: fl
     if solver == "lobpcg" and n > DENSE_BELOW:
         try:
             vecs = _lobpcg(a, m, n_components, tol=tol, max_iter=max_iter,
-                           seed=random_state, timings=timings)
+                           seed=random_state, timings=timings, factorisation=factorisation)
         except (ValueError, np.linalg.LinAlgError) as e:
             # LOBPCG's Rayleigh-Ritz step can break down on (near-)degenerate spectra
             if n > DENSE_FALLBACK_MAX:
@@ -150,24 +154,63 @@ def fill_reducing_order(a):
     return perm
 
 
-def preconditioner_lu(a, shift: float = 1e-6):
+#: The values of ``LLEFeatures(factorisation=...)``: who factorises ``I - W + eps I``.
+FACTORISATIONS = ("auto", "pardiso", "superlu")
+
+
+def resolve_factorisation(name: str) -> str:
+    """'pardiso' or 'superlu' for a value of :data:`FACTORISATIONS` ('auto': PARDISO where
+    the ``mkl`` wheel loads, else SuperLU)."""
+    from toolkit_plugins.lle import pardiso
+
+    if name not in FACTORISATIONS:
+        raise ValueError(f"factorisation must be one of {FACTORISATIONS}, got {name!r}")
+    if name == "auto":
+        return "pardiso" if pardiso.available() else "superlu"
+    if name == "pardiso" and not pardiso.available():
+        raise ValueError("factorisation='pardiso' needs Intel MKL (run 'pip install mkl', "
+                         "x86-64 only) or factorisation='superlu'")
+    return name
+
+
+class _Preconditioner:
+    """``b -> (a + shift I)^-1 (a + shift I)^-T b`` from one LU, with :meth:`close`."""
+
+    def __init__(self, solve, close=lambda: None, nnz=None):
+        self._solve, self.close, self.nnz = solve, close, nnz
+
+    def __call__(self, b):
+        return self._solve(np.asarray(b, np.float64))
+
+
+def preconditioner_lu(a, shift: float = 1e-6, factorisation: str = "auto"):
     """A solver ``b -> (a + shift I)^-1 (a + shift I)^-T b``, nearly ``(a^T a)^-1``.
 
-    The LU is taken in a nested-dissection order with the diagonal preferred as pivot
-    (``I - W`` has a unit diagonal); without pymetis, in SuperLU's COLAMD order.
+    With ``factorisation='pardiso'`` (the default where Intel MKL loads), MKL PARDISO's LU in
+    its own METIS order (:class:`toolkit_plugins.lle.pardiso.PardisoLU`): about 4.5x faster to
+    factorise than SuperLU at 60000 samples, and it solves blocks of vectors at BLAS-3 speed.
+    With 'superlu', scipy's SuperLU in a nested-dissection order with the diagonal preferred
+    as pivot (``I - W`` has a unit diagonal); without pymetis, in SuperLU's COLAMD order.
+    The returned callable has ``close()`` (frees the factor) and ``nnz`` (of the factor).
     """
     from scipy import sparse
     from scipy.sparse.linalg import splu
 
     n = a.shape[0]
     shifted = (a + shift * sparse.identity(n, format="csc")).tocsc()
+    if resolve_factorisation(factorisation) == "pardiso":
+        from toolkit_plugins.lle.pardiso import PardisoLU
+
+        lu = PardisoLU(shifted)
+        return _Preconditioner(lambda b: lu.solve(lu.solve(b, trans=True)), lu.close, lu.nnz)
     perm = fill_reducing_order(a)
     if perm is None:
         warnings.warn("pymetis is not installed: the LLE fit uses SuperLU's COLAMD ordering, "
                       "about 10x slower at 20000 images; run 'pip install pymetis' (a "
                       "dependency of toolkit)", RuntimeWarning, stacklevel=4)
         lu = splu(shifted, permc_spec="COLAMD")
-        return lambda b: lu.solve(lu.solve(np.asarray(b, np.float64), trans="T"))
+        return _Preconditioner(lambda b: lu.solve(lu.solve(b, trans="T")),
+                               nnz=lu.L.nnz + lu.U.nnz)
     inverse = np.empty(n, np.int64)
     inverse[perm] = np.arange(n)
     permuted = shifted.tocsr()[perm][:, perm].tocsc()
@@ -180,24 +223,31 @@ def preconditioner_lu(a, shift: float = 1e-6):
               options={"SymmetricMode": True})
 
     def solve(b):
-        b = np.asarray(b, np.float64)
         # (P s P^T)^-1 (P s P^T)^-T = P s^-1 s^-T P^T
         return lu.solve(lu.solve(b[perm], trans="T"))[inverse]
 
-    return solve
+    return _Preconditioner(solve, nnz=lu.L.nnz + lu.U.nnz)
 
 
-def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int, timings: dict):
+def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int, timings: dict,
+            factorisation: str = "auto"):
     """``k`` bottom eigenvectors of ``m = a^T a`` orthogonal to the constant vector, by
     LOBPCG with an LU preconditioner."""
-    from scipy.sparse.linalg import LinearOperator, lobpcg
-
-    n = m.shape[0]
     # a is singular (a @ 1 = 0); the small shift makes it invertible without moving the
     # preconditioner far from m^-1 on the wanted eigenvectors
     t0 = time.perf_counter()
-    solve = preconditioner_lu(a, 1e-6)
+    solve = preconditioner_lu(a, 1e-6, factorisation)
     timings["factorisation"] = time.perf_counter() - t0
+    try:
+        return _iterate(m, solve, k, tol=tol, max_iter=max_iter, seed=seed)
+    finally:
+        solve.close()
+
+
+def _iterate(m, solve, k: int, *, tol: float, max_iter: int, seed: int):
+    from scipy.sparse.linalg import LinearOperator, lobpcg
+
+    n = m.shape[0]
     one = np.full((n, 1), 1 / np.sqrt(n))
 
     def deflate(x):
@@ -226,7 +276,7 @@ def _lobpcg(a, m, k: int, *, tol: float, max_iter: int, seed: int, timings: dict
     if residual.max() > 100 * tol:
         warnings.warn(f"LLE eigensolver (LOBPCG) stopped after {max_iter} iterations with "
                       f"residual {residual.max():.2g} > 100 x tol={tol:g}; the embedding may be "
-                      "inexact", RuntimeWarning, stacklevel=4)
+                      "inexact", RuntimeWarning, stacklevel=5)
     return vecs
 
 
