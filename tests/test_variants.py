@@ -260,28 +260,3 @@ def test_compare_sweep_from_the_command_line(tmp_path, small_corpus_path, capsys
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert {(r["features"], r["costs"]) for r in rows} == {("pca[n_components=4]", "alpha_c=0.5"),
                                                           ("pca[n_components=8]", "alpha_c=2")}
-
-
-def _worker_thread_caps():
-    import os
-
-    from threadpoolctl import threadpool_info
-
-    return os.environ.get("OMP_NUM_THREADS"), [p["num_threads"] for p in threadpool_info()]
-
-
-def test_parallel_feature_fits_may_use_every_core():
-    """A fit worker's BLAS and OpenMP may use every core (loky's own cap, cores // workers,
-    left a core idle beside the one long fit)."""
-    import os
-
-    from joblib import Parallel, delayed
-
-    from toolkit.evaluation.variants import fit_workers
-
-    cores = os.cpu_count() or 1
-    with fit_workers(2):
-        caps = Parallel(n_jobs=2)(delayed(_worker_thread_caps)() for _ in range(2))
-    for omp, blas in caps:
-        assert omp == str(cores)
-        assert blas and max(blas) == cores

@@ -26,7 +26,6 @@ from __future__ import annotations
 import inspect
 import itertools
 import json
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -391,23 +390,6 @@ def _fit_one(db, plugin, params, exclude_os, progress):
     return {"ok": True, "space": space, "wall_seconds": time.perf_counter() - t0}
 
 
-def fit_workers(n_jobs: int):
-    """The joblib configuration of parallel feature fits: loky workers whose BLAS and
-    OpenMP threads may use every core.
-
-    loky caps each worker's threads at cores // workers by default, so the one long fit
-    (LLE on a 40-minute speaker: 357 s, against PCA's 55 s beside it) ran on one core and
-    left the other idle; fits of very different lengths are the rule here.
-    """
-    from contextlib import nullcontext
-
-    from joblib import parallel_config
-
-    if n_jobs == 1:
-        return nullcontext()
-    return parallel_config(backend="loky", inner_max_num_threads=os.cpu_count() or 1)
-
-
 def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
                log=print, executor=None) -> tuple[dict, dict]:
     """Fit every feature-space variant once per identity, in parallel (joblib, or the
@@ -440,8 +422,6 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
         ``fit_seconds``, ``cache_hit``, ``wall_seconds``, ``same_as`` (the first name of
         the same identity, or None); or ``error``.
     """
-    from contextlib import ExitStack
-
     from joblib import Parallel, delayed
 
     first: dict = {}
@@ -449,7 +429,6 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
         first.setdefault(v.identity, name)
     todo = list(first.items())
     exclude = tuple(int(o) for o in exclude_os)
-    scope = ExitStack()
     if executor is not None and executor.distributed and len(todo) > 1:
         shared = executor.share(db)
         outs = executor.map(_fit_one, [(shared, features[n].plugin, features[n].params,
@@ -460,21 +439,19 @@ def fit_spaces(db, features: dict, exclude_os, *, jobs: int = 1, progress=None,
     else:
         inner = progress if len(todo) == 1 else False
         n_jobs = 1 if len(todo) <= 1 else jobs
-        scope.enter_context(fit_workers(n_jobs))
         it = Parallel(n_jobs=n_jobs, return_as="generator")(
             delayed(_fit_one)(db, features[n].plugin, features[n].params, exclude, inner)
             for _, n in todo)
     done = {}
-    with scope:
-        for (ident, name), out in zip(todo, bar(it, total=len(todo), desc="feature spaces",
-                                                unit="space",
-                                                show=progress if len(todo) > 1 else False)):
-            done[ident] = out
-            space = out.get("space")
-            log(f"  feature space {name}: " + (
-                f"FAILED ({out['error']})" if not out["ok"] else
-                f"d={space.features.shape[1]}, "
-                + ("cached" if space.cache_hit else f"fitted in {space.fit_seconds:.1f} s")))
+    for (ident, name), out in zip(todo, bar(it, total=len(todo), desc="feature spaces",
+                                            unit="space",
+                                            show=progress if len(todo) > 1 else False)):
+        done[ident] = out
+        space = out.get("space")
+        log(f"  feature space {name}: " + (
+            f"FAILED ({out['error']})" if not out["ok"] else
+            f"d={space.features.shape[1]}, "
+            + ("cached" if space.cache_hit else f"fitted in {space.fit_seconds:.1f} s")))
     spaces, info = {}, {}
     for name, v in features.items():
         out = done[v.identity]
