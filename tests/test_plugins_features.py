@@ -290,6 +290,7 @@ def test_lle_pardiso_and_superlu_fits_agree():
     images = make_check_images(DENSE_BELOW + 500, size=8)
     a = LLEFeatures(n_components=3, factorisation="pardiso").fit(images)
     b = LLEFeatures(n_components=3, factorisation="superlu").fit(images)
+    assert (a.factorisation_, b.factorisation_) == ("pardiso", "superlu")
     np.testing.assert_allclose(a.eigenvalues_, b.eigenvalues_, rtol=1e-6, atol=1e-13)
     np.testing.assert_allclose(a.embedding_, b.embedding_, atol=1e-6)
 

@@ -11,9 +11,10 @@ constraint, preconditioned by the sparse LU of ``I - W + eps I``, whose plain an
 transposed solves together nearly apply ``M^-1`` (:func:`preconditioner_lu`). The LU is
 Intel MKL PARDISO's (:mod:`toolkit_plugins.lle.pardiso`) where MKL loads, else scipy's
 SuperLU; both take it in a nested-dissection order from METIS (PARDISO its own,
-SuperLU :func:`fill_reducing_order`), which keeps its fill small. Either way the constant vector is then removed exactly and the rest rotated onto
-``M``'s eigenvectors (Rayleigh-Ritz), so that a nearly degenerate bottom of the spectrum
-cannot leave a constant component in the result.
+SuperLU :func:`fill_reducing_order`), which keeps its fill small. Either way the constant
+vector is then removed exactly and the rest rotated onto ``M``'s eigenvectors
+(Rayleigh-Ritz), so that a nearly degenerate bottom of the spectrum cannot leave a constant
+component in the result.
 """
 
 from __future__ import annotations

@@ -146,6 +146,8 @@ class LLEFeatures(FeatureExtractor):
     part_share_ : ndarray of shape (n_components,)
         Per coordinate, the share of its variance that the graph parts explain
         (:func:`part_share`; 1: a part indicator; all 0 for a connected graph).
+    factorisation_ : {'pardiso', 'superlu'}
+        Who took the LU (what ``factorisation='auto'`` resolved to).
     fit_timings_ : dict
         Seconds per stage of the fit (box filter, pca, pca candidates, blocks, exact
         neighbours, weights, graph, factorisation, eigensolver, out of sample).
@@ -196,7 +198,8 @@ class LLEFeatures(FeatureExtractor):
         if self.eigen_solver not in EIGEN_SOLVERS:
             raise ValueError(f"eigen_solver must be one of {EIGEN_SOLVERS}, "
                              f"got {self.eigen_solver!r}")
-        resolve_factorisation(self.factorisation)  # a bad value fails before the work
+        # a bad value fails before the work
+        self.factorisation_ = resolve_factorisation(self.factorisation)
         if self.disconnected not in DISCONNECTED:
             raise ValueError(f"disconnected must be one of {DISCONNECTED}, "
                              f"got {self.disconnected!r}")
@@ -251,7 +254,7 @@ class LLEFeatures(FeatureExtractor):
         clock("graph")
         y, vals = bottom_eigenvectors(a, int(self.n_components), solver=self.eigen_solver,
                                       tol=float(self.tol), random_state=seed,
-                                      timings=timings, factorisation=self.factorisation)
+                                      timings=timings, factorisation=self.factorisation_)
         clock.last = time.perf_counter()
         if self.n_graph_components_ > 1:
             self.part_share_ = part_share(y, graph_components(ind[:, :k])[1])

@@ -36,7 +36,7 @@ def environment() -> dict:
 
     pk = {}
     for name in ("numpy", "scipy", "scikit-learn", "h5py", "opencv-contrib-python-headless",
-                 "pymetis", "umap-learn", "torch", "joblib", "dask", "distributed"):
+                 "pymetis", "mkl", "umap-learn", "torch", "joblib", "dask", "distributed"):
         try:
             pk[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
