@@ -2,8 +2,9 @@
 
 Every video element loads, lasts its frames / fps (within a frame) and plays (its current
 time advances); every figure decodes; the page logs no error. Both the self-contained page
-(videos as data URIs) and the one that links ``videos/`` are opened. A full-page screenshot
-of each is kept as a test artefact (its path is printed; see :mod:`tests.browser`).
+(videos as data URIs) and the one that links ``videos/`` are opened, and neither scrolls
+sideways at 1300 px. A full-page screenshot of each is kept as a test artefact (its path is
+printed; see :mod:`tests.browser`).
 """
 
 from __future__ import annotations
@@ -63,6 +64,9 @@ def check_report_page(browser, page_path, vids, shot):  # noqa: F811
                            "!v.seeking && v.readyState >= 2)", timeout=10000)
     imgs = page.evaluate(IMAGES)
     assert all(i["complete"] and i["width"] > 0 for i in imgs), imgs  # every figure decodes
+    # the page never scrolls sideways: a wide table scrolls inside its own box
+    wide = page.evaluate("() => [document.documentElement.scrollWidth, window.innerWidth]")
+    assert wide[0] <= wide[1], wide
     page.screenshot(path=str(shot), full_page=True)
     print(f"screenshot of {page_path}: {shot}")
     page.close()

@@ -33,9 +33,15 @@ def md_table(header, rows):
 
 
 def html_table(header, rows, cls="") -> str:
-    """An HTML table; a cell ending in `` *`` is shown bold with a star, `` ~`` with a ≈."""
+    """An HTML table; a cell ending in `` *`` is shown bold with a star, `` ~`` with a ≈.
+
+    Header names may break after an underscore (``lip_closure_error``), and a table wider
+    than the page scrolls inside its own box with the first column kept in view, so that
+    the page itself never scrolls sideways.
+    """
     e = html.escape
-    out = [f'<table class="{cls}"><tr>' + "".join(f"<th>{e(str(x))}</th>" for x in header)
+    out = [f'<div class="wide"><table class="{cls}"><tr>'
+           + "".join(f"<th>{e(str(x)).replace('_', '_<wbr>')}</th>" for x in header)
            + "</tr>"]
     for r in rows:
         cells = []
@@ -47,11 +53,14 @@ def html_table(header, rows, cls="") -> str:
                 s = f"{s[:-2]}&nbsp;&asymp;"
             cells.append(f"<td>{s}</td>")
         out.append("<tr>" + "".join(cells) + "</tr>")
-    return "\n".join(out) + "</table>"
+    return "\n".join(out) + "</table></div>"
 
 
 _STYLE = ("body{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;}"
-          "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
+          "div.wide{overflow-x:auto;margin:1em 0}"
+          "table{border-collapse:collapse;font-size:13px}"
+          "div.wide td:first-child,div.wide th:first-child{position:sticky;left:0;"
+          "background:#fff}div.wide th:first-child{background:#f0f0f0}"
           "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}"
           "th{background:#f0f0f0}td:first-child{text-align:left}"
           "figure{margin:1.5em 0}img,video{max-width:100%;height:auto}"
