@@ -1,9 +1,9 @@
 """A sparse LU by Intel MKL PARDISO, solved plainly and transposed from one factorisation.
 
 PARDISO (a parallel supernodal direct solver, in the ``mkl`` wheel's ``mkl_rt`` library)
-factorises LLE's ``I - W + eps I`` at 60000 samples in about 95 s here, against 421 s for
-scipy's SuperLU in the same METIS order, and solves a block of 17 right-hand sides in
-1.5 s, against about 0.12 s per vector at 20000 samples with SuperLU. The binding is
+factorises LLE's ``I - W + eps I`` at 60000 samples in 73 to 96 s here (two runs), against
+421 s for scipy's SuperLU in a METIS order, and solves a block of 17 right-hand sides in
+1.5 s; at 20000 samples SuperLU took about 0.12 s per vector. The binding is
 ctypes over the documented ``pardiso`` entry point (the approach of the ``pypardiso``
 package, which cannot solve transposed systems from one factor):
 https://www.intel.com/content/www/us/en/docs/onemkl/developer-reference-c/2025-0/pardiso.html
