@@ -283,6 +283,10 @@ def test_pardiso_lu_solves_plainly_and_transposed_from_one_factor():
     empty[2, 2] = 0
     with pytest.raises(ValueError, match="row 2 .* is empty"):
         PardisoLU(empty.tocsr())
+    bad = sparse.identity(5, format="csr")
+    bad.data[3] = np.nan
+    with pytest.raises(ValueError, match="1 NaN or infinite entries"):
+        PardisoLU(bad)
 
 
 @needs_pardiso

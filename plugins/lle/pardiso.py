@@ -30,10 +30,16 @@ REAL_UNSYMMETRIC = 11
 @lru_cache(maxsize=1)
 def _library():
     """The ``mkl_rt`` shared library, or None (no ``mkl`` wheel, or another platform)."""
-    paths = [os.environ["TOOLKIT_MKL_RT"]] if os.environ.get("TOOLKIT_MKL_RT") else []
-    for prefix in (sys.prefix, site.USER_BASE):
-        paths += sorted(glob.glob(f"{prefix}/[Ll]ib*/**/*mkl_rt*", recursive=True), key=len)
-    for path in paths:
+    def candidates():
+        if os.environ.get("TOOLKIT_MKL_RT"):
+            yield os.environ["TOOLKIT_MKL_RT"]
+        # the wheel's own places first (lib/ on Linux, Library/bin on Windows): a recursive
+        # search of the environment takes over a second
+        for pattern in ("[Ll]ib*/*mkl_rt*", "Library/bin/*mkl_rt*", "[Ll]ib*/**/*mkl_rt*"):
+            for prefix in (sys.prefix, site.USER_BASE):
+                yield from sorted(glob.glob(f"{prefix}/{pattern}", recursive=True), key=len)
+
+    for path in candidates():
         try:
             lib = ctypes.CDLL(path)
             fn = lib.pardiso
@@ -86,6 +92,9 @@ class PardisoLU:
         if not np.diff(a.indptr).all():  # PARDISO crashes on an empty row
             raise ValueError(f"PardisoLU: row {int(np.argmin(np.diff(a.indptr)))} of the "
                              f"{a.shape[0]} x {a.shape[0]} matrix is empty (it is singular)")
+        if not np.isfinite(a.data).all():  # PARDISO would factorise it without a word
+            raise ValueError(f"PardisoLU: the {a.shape[0]} x {a.shape[0]} matrix has "
+                             f"{int((~np.isfinite(a.data)).sum())} NaN or infinite entries")
         self._fn, self.n = fn, a.shape[0]
         self._data = np.ascontiguousarray(a.data)
         self._ia = (a.indptr + 1).astype(np.int32)  # one-based, as PARDISO's default
@@ -100,9 +109,15 @@ class PardisoLU:
         ip[10] = 0   # no scaling
         ip[12] = 0   # no weighted matching: keep the unit diagonal as pivots
         ip[17] = -1  # report the factor's non-zeros
-        self._open = False
-        self._call(12, np.zeros((self.n, 1), order="F"))  # analysis and factorisation
         self._open = True
+        try:
+            self._call(12, np.zeros((self.n, 1), order="F"))  # analysis and factorisation
+        except RuntimeError:
+            try:
+                self.close()  # what PARDISO allocated before it failed
+            except RuntimeError:
+                pass
+            raise
         #: non-zeros of L and U
         self.nnz = int(ip[17])
         #: pivots PARDISO had to perturb (0 for a well-posed ``I - W + eps I``)
