@@ -82,19 +82,21 @@ def pair_vectors(features, alpha_c: float, dtype=np.float32, rows=None) -> PairV
     q = np.asarray(features if rows is None else features[rows], dtype=np.float64)
     q = q - q.mean(axis=0) if len(q) else q
     sq = np.einsum("ij,ij->i", q, q)
-    U = np.empty((len(q), d + 2), dtype=dtype)
-    U[:, :d], U[:, d], U[:, d + 1] = q, sq, 1.0
-    V0 = np.empty((len(q), d + 2), dtype=dtype)
-    V0[:, :d], V0[:, d], V0[:, d + 1] = -2.0 * q, 1.0, sq
-    Vc = V0 * dtype.type(alpha_c * alpha_c)
-    Q = q.astype(dtype)
-    if rows is None:
-        return PairVectors(U, V0, Vc, Q)
-    # the rows' values at their sample indices, zero elsewhere: one scatter of the four
-    # side by side, returned as column views
+    # the four side by side in one array, returned as column views: filled in place, and
+    # scattered to the sample indices in one step
     w = d + 2
-    out = np.zeros((n, 3 * w + d), dtype=dtype)
-    out[rows] = np.hstack([U, V0, Vc, Q])
+    C = np.empty((len(q), 3 * w + d), dtype=dtype)
+    C[:, :d], C[:, d], C[:, d + 1] = q, sq, 1.0
+    C[:, w:w + d], C[:, w + d], C[:, w + d + 1] = -2.0 * q, 1.0, sq
+    np.multiply(C[:, w:2 * w], dtype.type(alpha_c * alpha_c), out=C[:, 2 * w:3 * w])
+    C[:, 3 * w:] = q
+    if rows is None or (len(rows) == n and (n == 0 or int(rows[-1]) - int(rows[0]) == n - 1)):
+        # every sample a candidate (sorted rows spanning n - 1): nothing to scatter
+        out = C
+    else:
+        # the rows' values at their sample indices, zero elsewhere
+        out = np.zeros((n, 3 * w + d), dtype=dtype)
+        out[rows] = C
     return PairVectors(out[:, :w], out[:, w:2 * w], out[:, 2 * w:3 * w], out[:, 3 * w:])
 
 
