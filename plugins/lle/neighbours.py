@@ -228,12 +228,16 @@ def local_grams(q_sums, t_sums, neighbours, scale: float, blocks=None, *, chunk:
     del blocks
     n_q, k = neighbours.shape
     gram = np.empty((n_q, k, k), np.float64)
+    # one gathered block and one float32 block, reused for every chunk
+    rows = np.empty((min(chunk, n_q), k, t_sums.shape[1]), t_sums.dtype)
+    diff = np.empty(rows.shape, np.float32)
     for s in range(0, n_q, chunk):
-        nb = neighbours[s:s + chunk]
-        # integer differences: exact (|d| < 2^16), then float32 for the products
-        d = t_sums[nb].astype(np.int32)
-        d -= q_sums[s:s + chunk, None, :].astype(np.int32)
-        d = d.astype(np.float32)
+        nb = np.asarray(neighbours[s:s + chunk], dtype=np.intp)
+        m = len(nb)
+        u = np.take(t_sums, nb, axis=0, out=rows[:m])
+        # the differences of the integer sums, computed in float32: exact, since the sums
+        # and their differences (|d| < 2^17) are integers float32 holds exactly
+        d = np.subtract(u, q_sums[s:s + chunk, None, :], dtype=np.float32, out=diff[:m])
         gram[s:s + chunk] = np.matmul(d, d.transpose(0, 2, 1))
     gram *= float(scale) ** 2
     return gram
