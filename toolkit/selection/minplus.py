@@ -35,9 +35,9 @@ from typing import NamedTuple
 import numpy as np
 
 #: Elements of one block of the all-pairs computation (512 KB in float32, within a core's
-#: 1 MB L2 cache here). 1 << 17 and the direct bound below, against 1 << 16 and 1 << 17
-#: before, made the default ``toolkit train`` 8 % faster (384 to 353 s, one job) and the
-#: steps of a 20000-sample search 12 % faster; at 60000 no change was measurable.
+#: 1 MB L2 cache here). With the direct bound below (1 << 17 and 1 << 17 before), the steps
+#: of a 20000-sample search ran 10 to 30 % faster in three interleaved replays; at 60000 the
+#: difference was within the noise.
 BLOCK_ELEMENTS = 1 << 17
 #: Below this many pairs a Viterbi step is computed whole, unpruned: fewer numpy calls.
 DIRECT_ELEMENTS = 1 << 19
