@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 #: Elements of one block of the all-pairs computation (512 KB in float32, within a core's
-#: 1 MB L2 cache here). With the direct bound below (1 << 17 and 1 << 17 before), the steps
+#: 1 MB L2 cache here). With the direct bound below (1 << 16 and 1 << 17 before), the steps
 #: of a 20000-sample search ran 10 to 30 % faster in three interleaved replays; at 60000 the
 #: difference was within the noise.
 BLOCK_ELEMENTS = 1 << 17
