@@ -43,8 +43,10 @@ BLOCK_ELEMENTS = 1 << 17
 DIRECT_ELEMENTS = 1 << 19
 #: Steps with more predecessors than this first drop the dominated ones.
 DOMINANCE_MIN = 384
-#: How many of the cheapest predecessors are tried as dominators of the others.
-DOMINATORS = 192
+#: How many of the cheapest predecessors are tried as dominators of the others (192
+#: before: in interleaved replays of a 60000-sample search 128 was 11 % faster at the
+#: minimum, twice; at 20000 the same within the noise).
+DOMINATORS = 128
 
 
 class PairVectors(NamedTuple):
