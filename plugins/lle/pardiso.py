@@ -39,7 +39,12 @@ def _library():
             for prefix in (sys.prefix, site.USER_BASE):
                 yield from sorted(glob.glob(f"{prefix}/{pattern}", recursive=True), key=len)
 
+    seen = set()
     for path in candidates():
+        # the recursive pattern finds the wheel's own files again: each is tried once
+        if path in seen:
+            continue
+        seen.add(path)
         try:
             lib = ctypes.CDLL(path)
             fn = lib.pardiso
